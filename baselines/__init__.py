@@ -1,0 +1,1 @@
+"""Clean reimplementations of the offline-RL baselines SPOT is compared with."""

@@ -1,0 +1,96 @@
+"""TD3+BC (Fujimoto & Gu, "A Minimalist Approach to Offline Reinforcement Learning", 2021).
+
+TD3 with a behaviour-cloning term in the actor loss (paper Eq. 3):
+
+    pi = argmax_pi E_(s,a)~D [ lambda * Q(s, pi(s)) - (pi(s) - a)^2 ],
+    lambda = alpha / mean_(s,a) |Q(s, a)|     (detached, per minibatch)
+
+The critic is TD3's: clipped double Q with target policy smoothing; the actor and both targets
+update every ``policy_freq`` critic steps. States are normalised by the dataset's mean and std.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from spot.agents import Batch, register
+from spot.nets import Critics, DeterministicActor, soft_update
+
+
+@dataclass
+class TD3BCConfig:
+    alpha: float = 2.5
+    discount: float = 0.99
+    tau: float = 0.005
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_freq: int = 2
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    hidden: tuple[int, ...] = (256, 256)
+    batch_size: int = 256
+    normalize_states: bool = True
+
+
+@register("td3_bc")
+class TD3BC:
+    Config = TD3BCConfig
+
+    def __init__(self, config: TD3BCConfig, obs_dim: int, act_dim: int, max_action: float,
+                 members: int = 1, device: str | torch.device = "cpu"):
+        self.config = config
+        self.max_action = max_action
+        self.actor = DeterministicActor(members, obs_dim, act_dim, max_action,
+                                        config.hidden).to(device)
+        self.critic = Critics(members, obs_dim, act_dim, 2, config.hidden).to(device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+
+    def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
+        c = self.config
+        with torch.no_grad():
+            noise = (torch.randn_like(batch.actions) * c.policy_noise * self.max_action).clamp(
+                -c.noise_clip * self.max_action, c.noise_clip * self.max_action)
+            next_actions = (self.actor_target(batch.next_observations) + noise).clamp(
+                -self.max_action, self.max_action)
+            target_q = self.critic_target(batch.next_observations, next_actions).min(dim=1).values
+            target = batch.rewards + c.discount * batch.not_dones * target_q
+
+        q = self.critic(batch.observations, batch.actions)  # (members, 2, B)
+        critic_loss = (q - target.unsqueeze(1)).pow(2).mean(dim=2).sum(dim=1)  # (members,)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()
+        self.critic_optimizer.step()
+        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q[:, 0].detach().mean(dim=1)}
+
+        if (step + 1) % c.policy_freq == 0:
+            pi = self.actor(batch.observations)
+            q_pi = self.critic(batch.observations, pi)[:, 0]  # Q1, (members, B)
+            lam = c.alpha / q_pi.abs().mean(dim=1).detach()
+            bc = (pi - batch.actions).pow(2).mean(dim=(1, 2))
+            actor_loss = -lam * q_pi.mean(dim=1) + bc
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            actor_loss.sum().backward(inputs=list(self.actor.parameters()))
+            self.actor_optimizer.step()
+            soft_update(self.critic_target, self.critic, c.tau)
+            soft_update(self.actor_target, self.actor, c.tau)
+            metrics |= {"actor_loss": actor_loss.detach(), "bc_loss": bc.detach()}
+        return metrics
+
+    @torch.no_grad()
+    def act(self, observations: Tensor) -> Tensor:
+        return self.actor(observations)
+
+    def state_dict(self) -> dict:
+        return {name: getattr(self, name).state_dict() for name in (
+            "actor", "critic", "actor_target", "critic_target",
+            "actor_optimizer", "critic_optimizer")}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, value in state.items():
+            getattr(self, name).load_state_dict(value)

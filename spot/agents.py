@@ -1,0 +1,52 @@
+"""The agent contract and the registry of algorithms.
+
+An algorithm is a config dataclass (defaults = the paper's hyperparameters) and a class with
+
+- ``__init__(config, obs_dim, act_dim, max_action, members, device)``
+- ``update(batch, step) -> dict[str, Tensor]``: one gradient step on a `Batch`; each metric a
+  tensor of shape (members,), left on the device (the trainer reduces them every N steps);
+- ``act(obs) -> Tensor``: deterministic actions, (members, B, obs_dim) -> (members, B, act_dim);
+- ``state_dict()`` / ``load_state_dict()``: networks *and* optimiser states;
+- optionally ``pretrain(dataset)`` for behaviour models.
+
+Algorithms register under a name with ``@register("td3_bc")``; a variant is a config value.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import NamedTuple
+
+from torch import Tensor
+
+from spot.errors import SpotError
+
+ALGORITHMS: dict[str, type] = {}
+
+# Modules whose import registers algorithms.
+_ALGORITHM_MODULES = ("baselines.td3_bc",)
+
+
+class Batch(NamedTuple):
+    """A minibatch per member: every field (members, B, ...); ``not_dones`` = 1 - terminals."""
+
+    observations: Tensor
+    actions: Tensor
+    rewards: Tensor
+    next_observations: Tensor
+    not_dones: Tensor
+
+
+def register(name: str):
+    def decorate(cls):
+        ALGORITHMS[name] = cls
+        return cls
+
+    return decorate
+
+
+def algorithm(name: str) -> type:
+    for module in _ALGORITHM_MODULES:
+        importlib.import_module(module)
+    if name not in ALGORITHMS:
+        raise SpotError(f"unknown algorithm {name!r}; known: {', '.join(sorted(ALGORITHMS))}")
+    return ALGORITHMS[name]

@@ -1,0 +1,130 @@
+"""The ``spot`` command."""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+
+from spot.errors import SpotError
+
+
+def _default_out(args: argparse.Namespace, digest: str) -> str:
+    dataset = re.sub(r"[^A-Za-z0-9.-]+", "_", args.dataset.split("/")[-1]).strip("_")
+    return f"runs/{args.algo}-{dataset}-s{args.seed}-{digest[:8]}"
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from spot.config import parse_override
+    from spot.runs import config_hash
+    from spot.train import Trainer, TrainConfig, resolve_config
+
+    train = TrainConfig(algo=args.algo, dataset=args.dataset, dataset_size=args.size,
+                        view=args.view, steps=args.steps, seed=args.seed, members=args.members,
+                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                        log_every=min(args.log_every, args.eval_every), device=args.device)
+    config = resolve_config(train, dict(parse_override(text) for text in args.set))
+    out = args.out or _default_out(args, config_hash(config))
+    print(f"run directory: {out}", file=sys.stderr)
+    result = Trainer(config, out, progress=not args.quiet).fit()
+    print(json.dumps({key: result[key] for key in (
+        "status", "algo", "dataset", "data_source", "steps", "normalized_score",
+        "behavior_score")} | {"run_dir": out}, indent=2))
+    return 0
+
+
+def cmd_datasets_info(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from spot import data
+
+    dataset = data.load(args.source, view="transitions", size=args.size)
+    returns = dataset.episode_returns
+    terminals = int(dataset.terminals.sum())
+    qlearning = data.load(args.source, size=args.size, progress=False)
+    info = {
+        "name": dataset.name, "source": dataset.describe_source(), "path": dataset.path,
+        "env": dataset.env_name, "rows": dataset.rows, "qlearning_transitions": len(qlearning),
+        "obs_dim": dataset.obs_dim, "act_dim": dataset.act_dim,
+        "episodes": int(returns.size), "terminals": terminals,
+        "timeouts": int(dataset.timeouts.sum()),
+    }
+    if returns.size:
+        info |= {"return_mean": float(returns.mean()), "return_std": float(returns.std()),
+                 "return_min": float(returns.min()), "return_max": float(returns.max())}
+        if dataset.ref_min_score is not None:
+            info["normalized_score"] = float(np.mean(data.normalized_score(dataset, returns)))
+            info["reference_scores"] = [dataset.ref_min_score, dataset.ref_max_score]
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        width = max(map(len, info))
+        for key, value in info.items():
+            text = f"{value:.2f}" if isinstance(value, float) else value
+            print(f"{key:<{width}}  {text}")
+    return 0
+
+
+def cmd_datasets_generate(args: argparse.Namespace) -> int:
+    from spot.data.zoo import generate
+
+    for name in args.names:
+        path = generate(name, args.size, seed=args.seed, progress=not args.quiet)
+        print(path)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="spot", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    train = commands.add_parser("train", help="train and evaluate an algorithm on a dataset")
+    train.add_argument("--algo", required=True, help="algorithm name, e.g. td3_bc")
+    train.add_argument("--dataset", required=True,
+                       help="D4RL file or name, Minari directory or minari: id, or zoo/ id")
+    train.add_argument("--size", type=int, help="rows of a zoo dataset (a smaller variant)")
+    train.add_argument("--view", default="qlearning", choices=("qlearning", "transitions"))
+    train.add_argument("--steps", type=int, default=1_000_000)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--members", type=int, default=1,
+                       help="independent learners trained together (seeds seed..seed+K-1)")
+    train.add_argument("--eval-every", type=int, default=5000)
+    train.add_argument("--eval-episodes", type=int, default=10)
+    train.add_argument("--log-every", type=int, default=1000)
+    train.add_argument("--device", default="cpu")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override an algorithm hyperparameter, e.g. --set alpha=5")
+    train.add_argument("--out", help="run directory (default: runs/<algo>-<dataset>-s<seed>-<hash>)")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(func=cmd_train)
+
+    datasets = commands.add_parser("datasets", help="inspect and generate datasets")
+    datasets_commands = datasets.add_subparsers(dest="datasets_command", required=True)
+    info = datasets_commands.add_parser("info", help="size, episodes and returns of a dataset")
+    info.add_argument("source")
+    info.add_argument("--size", type=int)
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(func=cmd_datasets_info)
+    generate = datasets_commands.add_parser("generate", help="generate zoo datasets")
+    generate.add_argument("names", nargs="+", metavar="NAME", help="zoo id, e.g. zoo/hopper-random")
+    generate.add_argument("--size", type=int)
+    generate.add_argument("--seed", type=int, default=0)
+    generate.add_argument("--quiet", action="store_true")
+    generate.set_defaults(func=cmd_datasets_generate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except SpotError as error:
+        print(f"spot: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("spot: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,57 @@
+"""Typed config dataclasses that round-trip through JSON, with one-line errors for bad keys."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from typing import Any
+
+from spot.errors import SpotError
+
+
+def config_from_dict(cls, values: dict[str, Any], where: str = "config"):
+    """Build dataclass ``cls`` from ``values``, rejecting unknown keys and wrong types."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for key, value in values.items():
+        if key not in fields:
+            raise SpotError(f"{where}: unknown key '{key}'; known keys: {', '.join(fields)}")
+        kwargs[key] = _coerce(value, hints[key], f"{where}: key '{key}'")
+    return cls(**kwargs)
+
+
+def _coerce(value, hint, where: str):
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        hint = next(option for option in options if option is not type(None))
+        origin = typing.get_origin(hint)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise SpotError(f"{where} must be a list, got {value!r}")
+        item = typing.get_args(hint)[0]
+        return tuple(_coerce(v, item, where) for v in value)
+    if hint is float and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if hint is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if hint in (bool, str) and isinstance(value, hint):
+        return value
+    if hint in (int, float, bool, str):
+        raise SpotError(f"{where} must be {hint.__name__}, got {value!r}")
+    return value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``key=value`` from the command line; the value is read as JSON where it parses."""
+    if "=" not in text:
+        raise SpotError(f"--set {text!r}: expected key=value")
+    key, raw = text.split("=", 1)
+    try:
+        return key.strip(), json.loads(raw)
+    except json.JSONDecodeError:
+        return key.strip(), raw

@@ -1,0 +1,99 @@
+"""Datasets: every source (D4RL file, Minari dataset, the local zoo) becomes one `Dataset`.
+
+    >>> from spot import data
+    >>> dataset = data.load("zoo/hopper-random", size=20000)     # generated and cached
+    >>> dataset = data.load("hopper-medium-replay-v2")           # $D4RL_DATASET_DIR
+    >>> dataset = data.load("minari:mujoco/hopper/medium-v0")    # $MINARI_DATASETS_PATH
+    >>> data.normalized_score(dataset, [1500.0])
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from spot.data.d4rl import find_d4rl_file, name_from_file, read_d4rl_hdf5
+from spot.data.dataset import VIEWS, Dataset, episode_returns, make_view, validate_rows
+from spot.data.minari import (
+    action_bound_of,
+    env_id_of,
+    find_minari_dir,
+    is_minari_dir,
+    read_minari,
+)
+from spot.data.scores import D4RL_REF_SCORES, normalized_score
+from spot.data.zoo import ensure_zoo
+from spot.envs import ENVS, family_of
+from spot.errors import DatasetError
+
+__all__ = ["Dataset", "load", "normalized_score", "VIEWS"]
+
+
+def _read(source: str, size: int | None, progress: bool):
+    """(rows, metadata, name, path, source kind) for any dataset source string."""
+    if source.startswith("zoo/"):
+        path = ensure_zoo(source, size, progress=progress)
+        rows, metadata = read_d4rl_hdf5(path)
+        return rows, metadata, source, path, "zoo"
+    if size is not None:
+        raise DatasetError(f"{source}: --size applies to zoo datasets only")
+    if source.startswith("minari:"):
+        directory = find_minari_dir(source.removeprefix("minari:"))
+        rows, metadata = read_minari(directory)
+        return rows, metadata, source, directory, "minari"
+    path = Path(source).expanduser()
+    if is_minari_dir(path):
+        rows, metadata = read_minari(path)
+        return rows, metadata, f"minari:{metadata.get('dataset_id', path.name)}", path, "minari"
+    if path.is_file():
+        rows, metadata = read_d4rl_hdf5(path)
+        kind = "zoo" if metadata.get("source") == "zoo" else "d4rl"
+        name = metadata.get("dataset_id") or name_from_file(path)
+        return rows, metadata, name, path, kind
+    if path.is_dir():
+        raise DatasetError(f"{source}: a directory without metadata.json, not a Minari dataset")
+    found = find_d4rl_file(source)
+    if found is not None:
+        rows, metadata = read_d4rl_hdf5(found)
+        return rows, metadata, source, found, "d4rl"
+    raise DatasetError(f"unknown dataset {source!r}: not a file, a Minari directory, a D4RL name "
+                       "(hopper-medium-v2), a minari: id or a zoo/ id (zoo/hopper-random)")
+
+
+def load(source: str, view: str = "qlearning", size: int | None = None,
+         progress: bool = True) -> Dataset:
+    """Load, validate and view a dataset.
+
+    ``source`` is a D4RL HDF5 path or name, a Minari directory or ``minari:<id>``, or a zoo id
+    ``zoo/<env>-<level>`` (generated on first use; ``size`` picks a smaller variant).
+    ``view`` is ``qlearning`` (D4RL's ``qlearning_dataset``) or ``transitions``.
+    """
+    if view not in VIEWS:
+        raise DatasetError(f"unknown dataset view {view!r}; choose one of: {', '.join(VIEWS)}")
+    rows, metadata, name, path, kind = _read(source, size, progress)
+    env_id = metadata.get("env_id") or env_id_of(metadata)
+    family = family_of(env_id) if env_id else family_of(name)
+    info = ENVS.get(family)
+    action_bound = info.max_action if info else action_bound_of(metadata)
+    rows = validate_rows(rows, str(path), obs_dim=info and info.obs_dim,
+                         act_dim=info and info.act_dim, action_bound=action_bound)
+    ref_min, ref_max = metadata.get("ref_min_score"), metadata.get("ref_max_score")
+    if ref_min is None or ref_max is None:
+        ref_min, ref_max = D4RL_REF_SCORES.get(family, (None, None))
+        ref_source = "d4rl" if ref_min is not None else None
+    else:
+        ref_source = "metadata"
+    transitions = make_view(rows, view, info.max_episode_steps if info else 1000)
+    return Dataset(
+        **transitions,
+        name=name,
+        env_name=info.gym_id if info else env_id,
+        family=family,
+        source=kind,
+        path=str(path),
+        view=view,
+        ref_min_score=None if ref_min is None else float(ref_min),
+        ref_max_score=None if ref_max is None else float(ref_max),
+        episode_returns=episode_returns(rows),
+        rows=len(rows["observations"]),
+        metadata={**{k: v for k, v in metadata.items() if not isinstance(v, dict | list)},
+                  "ref_source": ref_source},
+    )

@@ -1,0 +1,53 @@
+"""Dataset family -> gymnasium MuJoCo v5 environment.
+
+D4RL's Gym-MuJoCo v2 data was recorded on gym's mujoco-py v2 envs; those no longer install, so
+every dataset of a family is evaluated on the maintained v5 env of the same body. Observation
+layouts, reset noise, frame skip and step limits match (see the suite's data notes); scores on v5
+are D4RL-style, not numerically identical to published v2 numbers.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import gymnasium as gym
+
+from spot.errors import SpotError
+
+
+@dataclass(frozen=True)
+class EnvInfo:
+    family: str
+    gym_id: str
+    obs_dim: int
+    act_dim: int
+    max_action: float = 1.0
+    max_episode_steps: int = 1000
+
+
+ENVS = {
+    "halfcheetah": EnvInfo("halfcheetah", "HalfCheetah-v5", 17, 6),
+    "hopper": EnvInfo("hopper", "Hopper-v5", 11, 3),
+    "walker2d": EnvInfo("walker2d", "Walker2d-v5", 17, 6),
+}
+
+_FAMILY_PATTERN = re.compile(r"^(halfcheetah|hopper|walker2d|antmaze|ant)(?=[-_]|$)", re.IGNORECASE)
+
+
+def family_of(name: str) -> str | None:
+    """The body a dataset or env name is about: 'hopper' for 'hopper_medium-v2' or 'Hopper-v5'."""
+    match = _FAMILY_PATTERN.match(name.split("/")[-1].lower())
+    return match.group(1).lower() if match else None
+
+
+def env_info(family: str | None) -> EnvInfo:
+    if family in ENVS:
+        return ENVS[family]
+    if family == "antmaze":
+        raise SpotError("AntMaze evaluation is not supported yet (it comes with the AntMaze issue)")
+    known = ", ".join(ENVS)
+    raise SpotError(f"no evaluation environment for dataset family {family!r}; known: {known}")
+
+
+def make_env(family: str) -> gym.Env:
+    return gym.make(env_info(family).gym_id)

@@ -1,0 +1,96 @@
+"""Networks with a leading member axis: K independent learners in one set of tensors.
+
+Every layer holds weights of shape (K, in, out) and maps inputs (K, B, in) -> (K, B, out) with
+one batched matrix multiply, so K seeds (or K values of a hyperparameter) train in one process.
+Member k's parameters only ever see member k's inputs; with a loss that sums the members' losses
+and an element-wise optimiser (Adam), the members are K independent learners. K = 1 is the
+ordinary case.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+
+class MemberLinear(nn.Module):
+    """K independent affine maps, initialised like ``nn.Linear`` (U(+-1/sqrt(in)))."""
+
+    def __init__(self, members: int, in_features: int, out_features: int):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(torch.empty(members, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_features))
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class MemberMLP(nn.Module):
+    """ReLU MLP over the member axis: (K, B, in) -> (K, B, out).
+
+    ``dropout`` is applied after every hidden activation, with masks drawn independently for
+    every member and sample.
+    """
+
+    def __init__(self, members: int, in_features: int, hidden: Sequence[int], out_features: int,
+                 dropout: float = 0.0, output_activation: nn.Module | None = None):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = in_features
+        for size in hidden:
+            layers += [MemberLinear(members, width, size), nn.ReLU()]
+            if dropout > 0:
+                layers.append(nn.Dropout(dropout))
+            width = size
+        layers.append(MemberLinear(members, width, out_features))
+        if output_activation is not None:
+            layers.append(output_activation)
+        self.net = nn.Sequential(*layers)
+        self.members = members
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)
+
+
+class DeterministicActor(nn.Module):
+    """a = max_action * tanh(MLP(s)), per member."""
+
+    def __init__(self, members: int, obs_dim: int, act_dim: int, max_action: float,
+                 hidden: Sequence[int] = (256, 256), dropout: float = 0.0):
+        super().__init__()
+        self.net = MemberMLP(members, obs_dim, hidden, act_dim, dropout, nn.Tanh())
+        self.max_action = max_action
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.max_action * self.net(obs)
+
+
+class Critics(nn.Module):
+    """``n`` Q-functions per member, all K x n of them evaluated in one batched pass.
+
+    Input (K, B, obs), (K, B, act); output (K, n, B).
+    """
+
+    def __init__(self, members: int, obs_dim: int, act_dim: int, n: int = 2,
+                 hidden: Sequence[int] = (256, 256)):
+        super().__init__()
+        self.members, self.n = members, n
+        self.net = MemberMLP(members * n, obs_dim + act_dim, hidden, 1)
+
+    def forward(self, obs: Tensor, action: Tensor) -> Tensor:
+        members, batch, _ = obs.shape
+        x = torch.cat([obs, action], dim=-1)
+        x = x.unsqueeze(1).expand(members, self.n, batch, x.shape[-1])
+        q = self.net(x.reshape(members * self.n, batch, -1))
+        return q.view(members, self.n, batch)
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Polyak averaging theta' <- tau * theta + (1 - tau) * theta', fused over all tensors."""
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)

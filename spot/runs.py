@@ -1,0 +1,74 @@
+"""Runs are files: a directory per run, every file written atomically (temp file + rename).
+
+``config.json`` (the fully resolved config and its hash), ``metrics.csv``, ``checkpoint.pt``,
+``result.json``. A run with ``result.json`` is finished and never recomputed; one with only a
+checkpoint resumes from it.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import torch
+
+from spot.errors import SpotError
+
+
+def _temporary(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    temporary = _temporary(path)
+    with open(temporary, "w") as handle:
+        handle.write(text)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(temporary, path)
+
+
+def atomic_torch_save(path: Path, state) -> None:
+    temporary = _temporary(path)
+    with open(temporary, "wb") as handle:
+        torch.save(state, handle)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(temporary, path)
+
+
+def config_hash(config: dict) -> str:
+    canonical = json.dumps(config, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+class RunDir:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.config_path = self.path / "config.json"
+        self.metrics_path = self.path / "metrics.csv"
+        self.checkpoint_path = self.path / "checkpoint.pt"
+        self.result_path = self.path / "result.json"
+
+    def claim(self, config: dict) -> str:
+        """Write ``config.json``, or check that the directory already holds this very run."""
+        digest = config_hash(config)
+        if self.config_path.is_file():
+            existing = json.loads(self.config_path.read_text())
+            if existing.get("hash") != digest:
+                raise SpotError(f"{self.path} holds a run with a different config (hash "
+                                f"{existing.get('hash')}, this one {digest}); use another --out")
+            return digest
+        self.path.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.config_path,
+                          json.dumps({"hash": digest, **config}, indent=2, sort_keys=True) + "\n")
+        return digest
+
+    def result(self) -> dict | None:
+        if self.result_path.is_file():
+            return json.loads(self.result_path.read_text())
+        return None
+
+    def write_result(self, result: dict) -> None:
+        atomic_write_text(self.result_path, json.dumps(result, indent=2, sort_keys=True) + "\n")
