@@ -17,7 +17,7 @@ def _default_out(args: argparse.Namespace, digest: str) -> str:
 def cmd_train(args: argparse.Namespace) -> int:
     from spot.config import parse_override
     from spot.runs import config_hash
-    from spot.train import Trainer, TrainConfig, resolve_config
+    from spot.train import TrainConfig, Trainer, resolve_config
 
     train = TrainConfig(algo=args.algo, dataset=args.dataset, dataset_size=args.size,
                         view=args.view, steps=args.steps, seed=args.seed, members=args.members,
@@ -94,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--device", default="cpu")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override an algorithm hyperparameter, e.g. --set alpha=5")
-    train.add_argument("--out", help="run directory (default: runs/<algo>-<dataset>-s<seed>-<hash>)")
+    train.add_argument("--out",
+                       help="run directory (default: runs/<algo>-<dataset>-s<seed>-<hash>)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train)
 

@@ -1,0 +1,134 @@
+"""The trainer end to end with TD3+BC: files, scores, determinism, kill -9 and resume."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from spot.agents import Batch
+from spot.cli import main
+from spot.errors import SpotError
+from spot.train import TrainConfig, Trainer, resolve_config
+
+ARGS = ["--algo", "td3_bc", "--dataset", "zoo/hopper-random", "--size", "3000",
+        "--eval-episodes", "2", "--quiet"]
+
+
+def config(**train):
+    values = dict(algo="td3_bc", dataset="zoo/hopper-random", dataset_size=3000, steps=400,
+                  eval_every=200, eval_episodes=2, log_every=100) | train
+    return resolve_config(TrainConfig(**values))
+
+
+def test_end_to_end_run_writes_every_file(tmp_path):
+    result = Trainer(config(), tmp_path / "run", progress=False).fit()
+    for name in ("config.json", "metrics.csv", "checkpoint.pt", "result.json"):
+        assert (tmp_path / "run" / name).is_file(), name
+    assert result["status"] == "finished" and result["steps"] == 400
+    assert np.isfinite(result["normalized_score"])
+    assert result["data_source"] == "zoo (gymnasium v5, D4RL recipe)"
+    lines = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert lines[0].startswith("step,member,critic_loss,q_mean,actor_loss,bc_loss,eval_return")
+    assert len(lines) == 1 + 4
+
+
+def test_same_seed_same_metrics_bit_for_bit(tmp_path):
+    Trainer(config(), tmp_path / "a", progress=False).fit()
+    Trainer(config(), tmp_path / "b", progress=False).fit()
+    Trainer(config(seed=1), tmp_path / "c", progress=False).fit()
+    a, b, c = ((tmp_path / run / "metrics.csv").read_text() for run in "abc")
+    assert a == b
+    assert a != c
+
+
+def test_finished_run_is_not_recomputed(tmp_path):
+    first = Trainer(config(), tmp_path / "run", progress=False).fit()
+    (tmp_path / "run" / "checkpoint.pt").unlink()
+    assert Trainer(config(), tmp_path / "run", progress=False).fit() == first
+
+
+def test_out_dir_of_another_config_is_refused(tmp_path):
+    Trainer(config(steps=200), tmp_path / "run", progress=False).fit()
+    with pytest.raises(SpotError, match="holds a run with a different config"):
+        Trainer(config(steps=300), tmp_path / "run", progress=False).fit()
+
+
+def test_kill_minus_nine_then_resume_gives_the_uninterrupted_result(tmp_path):
+    steps = ["--steps", "1500", "--eval-every", "500", "--log-every", "250"]
+    command = [sys.executable, "-m", "spot.cli", "train", *ARGS, *steps]
+    subprocess.run([*command, "--out", str(tmp_path / "whole")], check=True,
+                   capture_output=True)
+    killed = tmp_path / "killed"
+    process = subprocess.Popen([*command, "--out", str(killed)], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not (killed / "checkpoint.pt").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)  # die somewhere between two checkpoints
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (killed / "result.json").exists(), "the run finished before it was killed"
+    subprocess.run([*command, "--out", str(killed)], check=True, capture_output=True)
+    whole = json.loads((tmp_path / "whole" / "result.json").read_text())
+    resumed = json.loads((killed / "result.json").read_text())
+    assert (killed / "metrics.csv").read_text() == (tmp_path / "whole" / "metrics.csv").read_text()
+    assert resumed["members"] == whole["members"]
+
+
+def test_cli_train_prints_a_normalized_score(tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert main(["train", *ARGS, "--steps", "200", "--eval-every", "100", "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["status"] == "finished" and np.isfinite(printed["normalized_score"])
+
+
+def test_cli_rejects_unknown_hyperparameter(tmp_path, capsys):
+    assert main(["train", *ARGS, "--steps", "10", "--set", "alpah=3", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "unknown key 'alpah'" in capsys.readouterr().err
+
+
+def test_two_members_train_independently(tmp_path):
+    result = Trainer(config(members=2), tmp_path / "run", progress=False).fit()
+    assert [m["seed"] for m in result["members"]] == [0, 1]
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()[1:]
+    member0 = [r.split(",")[2:] for r in rows if r.split(",")[1] == "0"]
+    member1 = [r.split(",")[2:] for r in rows if r.split(",")[1] == "1"]
+    assert member0 != member1
+
+
+def test_td3_bc_actor_loss_is_the_papers():
+    """lambda = alpha / mean|Q1(s, pi(s))|; loss = -lambda mean Q1 + mean (pi(s) - a)^2."""
+    from baselines.td3_bc import TD3BC, TD3BCConfig
+
+    torch.manual_seed(0)
+    agent = TD3BC(TD3BCConfig(hidden=(8, 8), policy_freq=1), obs_dim=3, act_dim=2,
+                  max_action=1.0)
+    # Freeze both networks so the loss can be recomputed from the same parameters.
+    agent.critic_optimizer.step = lambda: None
+    agent.actor_optimizer.step = lambda: None
+    batch = Batch(torch.randn(1, 16, 3), torch.rand(1, 16, 2) * 2 - 1, torch.randn(1, 16),
+                  torch.randn(1, 16, 3), torch.ones(1, 16))
+    metrics = agent.update(batch, step=0)
+    pi = agent.actor(batch.observations)
+    q1 = agent.critic(batch.observations, pi)[0, 0]
+    expected = -2.5 / q1.abs().mean() * q1.mean() + ((pi[0] - batch.actions[0]) ** 2).mean()
+    torch.testing.assert_close(metrics["actor_loss"][0], expected.detach())
+    assert set(metrics) == {"critic_loss", "q_mean", "actor_loss", "bc_loss"}
+
+
+def test_td3_bc_updates_actor_only_every_second_step():
+    from baselines.td3_bc import TD3BC, TD3BCConfig
+
+    agent = TD3BC(TD3BCConfig(hidden=(8, 8)), obs_dim=3, act_dim=2, max_action=1.0)
+    batch = Batch(torch.randn(1, 4, 3), torch.zeros(1, 4, 2), torch.zeros(1, 4),
+                  torch.randn(1, 4, 3), torch.ones(1, 4))
+    assert "actor_loss" not in agent.update(batch, step=0)
+    assert "actor_loss" in agent.update(batch, step=1)
