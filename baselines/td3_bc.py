@@ -86,6 +86,9 @@ class TD3BC:
     def act(self, observations: Tensor) -> Tensor:
         return self.actor(observations)
 
+    def policy_state_dict(self) -> dict:
+        return self.actor.state_dict()
+
     def state_dict(self) -> dict:
         return {name: getattr(self, name).state_dict() for name in (
             "actor", "critic", "actor_target", "critic_target",

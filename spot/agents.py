@@ -6,6 +6,8 @@ An algorithm is a config dataclass (defaults = the paper's hyperparameters) and 
 - ``update(batch, step) -> dict[str, Tensor]``: one gradient step on a `Batch`; each metric a
   tensor of shape (members,), left on the device (the trainer reduces them every N steps);
 - ``act(obs) -> Tensor``: deterministic actions, (members, B, obs_dim) -> (members, B, act_dim);
+- ``explore(obs) -> Tensor``: actions for collecting data online (optional);
+- ``policy_state_dict()``: the acting network alone, for small policy snapshots (optional);
 - ``state_dict()`` / ``load_state_dict()``: networks *and* optimiser states;
 - optionally ``pretrain(dataset)`` for behaviour models.
 
@@ -23,7 +25,7 @@ from spot.errors import SpotError
 ALGORITHMS: dict[str, type] = {}
 
 # Modules whose import registers algorithms.
-_ALGORITHM_MODULES = ("baselines.td3_bc",)
+_ALGORITHM_MODULES = ("baselines.td3_bc", "spot.sac")
 
 
 class Batch(NamedTuple):

@@ -74,6 +74,21 @@ def cmd_datasets_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_datasets_train_behavior(args: argparse.Namespace) -> int:
+    import torch
+
+    from spot.data.zoo import behavior_run_dir, train_behavior
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    for family in args.envs:
+        print(f"SAC behaviour run: {behavior_run_dir(family)}", file=sys.stderr)
+        result = train_behavior(family, progress=not args.quiet)
+        print(json.dumps({"env": result["env"], "steps": result["steps"],
+                          "final_return": result["members"][0]["final_return"]}))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="spot", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -112,6 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--seed", type=int, default=0)
     generate.add_argument("--quiet", action="store_true")
     generate.set_defaults(func=cmd_datasets_generate)
+    behavior = datasets_commands.add_parser(
+        "train-behavior", help="run (or resume) the SAC runs behind the zoo's datasets")
+    behavior.add_argument("envs", nargs="+", metavar="ENV", help="hopper, walker2d, halfcheetah")
+    behavior.add_argument("--threads", type=int, help="torch threads (1 to run envs side by side)")
+    behavior.add_argument("--quiet", action="store_true")
+    behavior.set_defaults(func=cmd_datasets_train_behavior)
     return parser
 
 

@@ -16,6 +16,7 @@ import platform
 import random
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -25,19 +26,24 @@ from tqdm import tqdm
 from spot import data
 from spot.agents import Batch, algorithm
 from spot.config import config_from_dict
+from spot.data.scores import D4RL_REF_SCORES, normalize
 from spot.envs import env_info
 from spot.errors import SpotError
 from spot.evaluate import Evaluator
 from spot.normalization import StateNormalizer
+from spot.online import EnvironmentFeed, ReplayBuffer
 from spot.runs import RunDir, atomic_torch_save, atomic_write_text
-
-EVAL_COLUMNS = ("eval_return", "eval_return_std", "eval_score", "eval_score_std")
 
 
 @dataclass
 class TrainConfig:
+    """How a run trains. Offline runs learn from ``dataset``; online runs (``online=True``)
+    step one ``env`` per member into a replay buffer, after ``random_steps`` uniform-random
+    actions, and count ``steps`` in environment steps (one update per step)."""
+
     algo: str
-    dataset: str
+    dataset: str | None = None
+    env: str | None = None
     dataset_size: int | None = None
     view: str = "qlearning"
     steps: int = 1_000_000
@@ -45,15 +51,24 @@ class TrainConfig:
     members: int = 1
     eval_every: int = 5000
     eval_episodes: int = 10
+    eval_stochastic: bool = False
     log_every: int = 1000
     checkpoint_every: int | None = None
+    snapshot_every: int | None = None
     device: str = "cpu"
     divergence_threshold: float = 1e6
+    online: bool = False
+    random_steps: int = 0
+    buffer_capacity: int | None = None
 
     def __post_init__(self):
         for name in ("steps", "members", "eval_every", "eval_episodes", "log_every"):
             if getattr(self, name) < 1:
                 raise SpotError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if (self.dataset is None) == (self.env is None):
+            raise SpotError("a run needs exactly one of a dataset or (online) an env")
+        if self.env is not None and not self.online:
+            raise SpotError("a run without a dataset must be online")
 
     @property
     def member_seeds(self) -> list[int]:
@@ -125,23 +140,43 @@ class Trainer:
         t = self.train
         device = torch.device(t.device)
         _seed_everything(t.seed)
-        dataset = data.load(t.dataset, view=t.view, size=t.dataset_size, progress=self.progress)
-        info = env_info(dataset.family)
+        dataset = (data.load(t.dataset, view=t.view, size=t.dataset_size, progress=self.progress)
+                   if t.dataset else None)
+        family = dataset.family if dataset else t.env
+        info = env_info(family)
+        obs_dim, act_dim = info.obs_dim, info.act_dim
+        if dataset is not None:
+            obs_dim, act_dim = dataset.obs_dim, dataset.act_dim
+            ref_scores = (dataset.ref_min_score, dataset.ref_max_score)
+        else:
+            ref_scores = D4RL_REF_SCORES[family]
         agent_cls = algorithm(t.algo)
         agent_config = config_from_dict(agent_cls.Config, self.config["agent"])
-        agent = agent_cls(agent_config, dataset.obs_dim, dataset.act_dim, info.max_action,
-                          t.members, device)
+        agent = agent_cls(agent_config, obs_dim, act_dim, info.max_action, t.members, device)
         normalizer = StateNormalizer.from_observations(
-            dataset.observations, enabled=agent_config.normalize_states)
+            dataset.observations if dataset else np.zeros((1, obs_dim), np.float32),
+            enabled=agent_config.normalize_states and dataset is not None)
         if hasattr(agent, "pretrain"):
             agent.pretrain(dataset, normalizer)
 
-        tensors = self._to_device(dataset, normalizer, device)
-        evaluator = Evaluator(dataset.family, t.eval_episodes, t.member_seeds)
+        feed = None
+        if t.online:
+            buffer = ReplayBuffer(t.members, t.buffer_capacity or t.steps, obs_dim, act_dim,
+                                  device)
+            feed = EnvironmentFeed(family, t.member_seeds, buffer, normalizer)
+            sample = partial(buffer.sample, agent_config.batch_size)
+        else:
+            tensors = self._to_device(dataset, normalizer, device)
+            sample = partial(self._sample, tensors, t.members, agent_config.batch_size)
+        evaluator = Evaluator(family, t.eval_episodes, t.member_seeds)
 
-        def policy(observations: np.ndarray) -> np.ndarray:
+        def deterministic(observations: np.ndarray) -> np.ndarray:
             obs = torch.as_tensor(normalizer(observations), device=device)
             return agent.act(obs).cpu().numpy()
+
+        def stochastic(observations: np.ndarray) -> np.ndarray:
+            obs = torch.as_tensor(normalizer(observations), device=device)
+            return agent.explore(obs).cpu().numpy()
 
         step, rows, elapsed = 0, [], 0.0
         diverged_at = [None] * t.members
@@ -150,6 +185,9 @@ class Trainer:
             if state["hash"] != digest:
                 raise SpotError(f"{self.run.checkpoint_path}: checkpoint of another config")
             agent.load_state_dict(state["agent"])
+            if feed is not None:
+                feed.buffer.load_state_dict(state["buffer"])
+                feed.load_state_dict(state["feed"])
             step, rows, elapsed = state["step"], state["rows"], state["elapsed_s"]
             diverged_at = state["diverged_at"]
             _set_rng_state(state["rng"])
@@ -158,17 +196,26 @@ class Trainer:
 
         sums: dict[str, torch.Tensor] = {}
         counts: dict[str, int] = {}
+        episode_returns: list[float] = []
         checkpoint_every = t.checkpoint_every or t.eval_every
+        name = dataset.name if dataset else f"{t.env} (online)"
         bar = tqdm(total=t.steps, initial=step, disable=not self.progress, unit="step",
-                   desc=f"{t.algo} {dataset.name}", mininterval=1.0, dynamic_ncols=True)
+                   desc=f"{t.algo} {name}", mininterval=1.0, dynamic_ncols=True)
         started = time.perf_counter() - elapsed
-        batch_size = agent_config.batch_size
         while step < t.steps and not all(d is not None for d in diverged_at):
-            indices = torch.randint(len(dataset), (t.members, batch_size), device=device)
-            batch = Batch(*(tensor[indices] for tensor in tensors))
-            for key, value in agent.update(batch, step).items():
-                sums[key] = sums[key] + value if key in sums else value.clone()
-                counts[key] = counts.get(key, 0) + 1
+            learn = True
+            if feed is not None:
+                if step < t.random_steps:
+                    actions = (torch.rand(t.members, act_dim) * 2 - 1) * info.max_action
+                    actions = actions.numpy()
+                else:
+                    actions = stochastic(feed.observations[:, None])[:, 0]
+                episode_returns += feed.step(actions)
+                learn = step >= t.random_steps
+            if learn:
+                for key, value in agent.update(sample(), step).items():
+                    sums[key] = sums[key] + value if key in sums else value.clone()
+                    counts[key] = counts.get(key, 0) + 1
             step += 1
             bar.update(1)
             evaluate = step % t.eval_every == 0 or step == t.steps
@@ -180,33 +227,48 @@ class Trainer:
             counts.clear()
             new_rows = [{"step": step, "member": k} | {key: float(v[k]) for key, v in means.items()}
                         for k in range(t.members)]
-            for k, row in enumerate(new_rows):
-                values = np.array([v for key, v in row.items() if key not in ("step", "member")])
-                if diverged_at[k] is None and (not np.isfinite(values).all()
-                                               or abs(row.get("q_mean", 0.0))
-                                               > t.divergence_threshold):
+            for k in range(t.members):
+                values = np.array([v[k] for v in means.values()])
+                if diverged_at[k] is None and (not np.isfinite(values).all() or abs(
+                        means.get("q_mean", np.zeros(t.members))[k]) > t.divergence_threshold):
                     diverged_at[k] = step
+            if episode_returns:
+                for row in new_rows:
+                    row["train_return"] = float(np.mean(episode_returns))
+                episode_returns.clear()
             if evaluate:
-                returns = evaluator(policy)
-                scores = data.normalized_score(dataset, returns)
-                for k, row in enumerate(new_rows):
-                    row |= dict(zip(EVAL_COLUMNS, (returns[k].mean(), returns[k].std(),
-                                                   scores[k].mean(), scores[k].std()),
-                                    strict=True))
-                bar.set_postfix(score=f"{np.nanmean(scores):.1f}")
+                self._evaluate(evaluator, deterministic, ref_scores, new_rows, "eval")
+                if t.eval_stochastic:
+                    self._evaluate(evaluator, stochastic, ref_scores, new_rows,
+                                   "eval_stochastic")
+                bar.set_postfix(score=f"{np.nanmean([r['eval_score'] for r in new_rows]):.1f}")
+            if t.snapshot_every and step % t.snapshot_every == 0:
+                snapshots = self.run.path / "snapshots"
+                snapshots.mkdir(exist_ok=True)
+                atomic_torch_save(snapshots / f"step_{step:08d}.pt", agent.policy_state_dict())
             rows += new_rows
             if checkpoint or any(d is not None for d in diverged_at):
-                atomic_torch_save(self.run.checkpoint_path, {
-                    "hash": digest, "step": step, "agent": agent.state_dict(), "rows": rows,
-                    "normalizer": normalizer.state_dict(), "diverged_at": diverged_at,
-                    "elapsed_s": time.perf_counter() - started, "rng": _rng_state()})
+                state = {"hash": digest, "step": step, "agent": agent.state_dict(),
+                         "rows": rows, "normalizer": normalizer.state_dict(),
+                         "diverged_at": diverged_at, "rng": _rng_state(),
+                         "elapsed_s": time.perf_counter() - started}
+                if feed is not None:
+                    state |= {"buffer": feed.buffer.state_dict(), "feed": feed.state_dict()}
+                atomic_torch_save(self.run.checkpoint_path, state)
                 atomic_write_text(self.run.metrics_path, _metrics_csv(rows))
         bar.close()
         evaluator.close()
-        result = self._result(dataset, rows, step, diverged_at,
-                              time.perf_counter() - started)
+        result = self._result(dataset, rows, step, diverged_at, time.perf_counter() - started)
         self.run.write_result(result)
         return result
+
+    @staticmethod
+    def _evaluate(evaluator: Evaluator, policy, ref_scores, rows: list[dict], prefix: str):
+        returns = evaluator(policy)
+        scores = normalize(returns, *ref_scores)
+        for k, row in enumerate(rows):
+            row |= {f"{prefix}_return": returns[k].mean(), f"{prefix}_return_std": returns[k].std(),
+                    f"{prefix}_score": scores[k].mean(), f"{prefix}_score_std": scores[k].std()}
 
     @staticmethod
     def _to_device(dataset: data.Dataset, normalizer: StateNormalizer, device: torch.device):
@@ -215,7 +277,13 @@ class Trainer:
                   normalizer(dataset.next_observations), 1.0 - dataset.terminals)
         return tuple(torch.as_tensor(np.ascontiguousarray(f), device=device) for f in fields)
 
-    def _result(self, dataset: data.Dataset, rows: list[dict], step: int,
+    @staticmethod
+    def _sample(tensors, members: int, batch_size: int) -> Batch:
+        """Independent minibatch indices per member, drawn on the device."""
+        indices = torch.randint(len(tensors[0]), (members, batch_size), device=tensors[0].device)
+        return Batch(*(tensor[indices] for tensor in tensors))
+
+    def _result(self, dataset: data.Dataset | None, rows: list[dict], step: int,
                 diverged_at: list, wall_time: float) -> dict:
         t = self.train
         members = []
@@ -231,10 +299,13 @@ class Trainer:
                 if evals else None,
             })
         healthy = [m["final_score"] for m in members if not m["diverged"]]
-        behavior = data.normalized_score(dataset, dataset.episode_returns)
+        behavior = (data.normalized_score(dataset, dataset.episode_returns)
+                    if dataset is not None else np.zeros(0))
         return {
             "status": "diverged" if any(m["diverged"] for m in members) else "finished",
-            "algo": t.algo, "dataset": dataset.name, "data_source": dataset.describe_source(),
+            "algo": t.algo, "dataset": dataset.name if dataset else None,
+            "env": env_info(dataset.family if dataset else t.env).gym_id,
+            "data_source": dataset.describe_source() if dataset else "online",
             "steps": step, "seed": t.seed, "members": members,
             "normalized_score": float(np.mean(healthy)) if healthy else None,
             "behavior_score": float(behavior.mean()) if behavior.size else None,

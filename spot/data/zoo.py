@@ -64,6 +64,34 @@ def ensure_zoo(dataset_id: str, size: int | None = None, progress: bool = True) 
     return path
 
 
+# The SAC run behind each environment's medium, medium-replay and expert datasets: checkpoint,
+# deterministic and stochastic evaluation (5 episodes) and a policy snapshot every 10k steps.
+BEHAVIOR_STEPS = {"hopper": 1_000_000, "walker2d": 1_000_000, "halfcheetah": 3_000_000}
+BEHAVIOR_SEED = 0
+
+
+def behavior_run_config(family: str) -> dict:
+    from spot.train import TrainConfig, resolve_config
+
+    steps = BEHAVIOR_STEPS[family]
+    return resolve_config(TrainConfig(
+        algo="sac", env=family, online=True, steps=steps, random_steps=10_000,
+        buffer_capacity=steps, seed=BEHAVIOR_SEED, eval_every=10_000, eval_episodes=5,
+        eval_stochastic=True, snapshot_every=10_000, checkpoint_every=50_000, log_every=10_000))
+
+
+def behavior_run_dir(family: str) -> Path:
+    return zoo_dir() / "behavior" / family
+
+
+def train_behavior(family: str, progress: bool = True) -> dict:
+    """Run (or resume) the SAC run of ``family``; its snapshots feed the zoo's datasets."""
+    from spot.train import Trainer
+
+    env_info(family)
+    return Trainer(behavior_run_config(family), behavior_run_dir(family), progress).fit()
+
+
 def uniform_random_policy(act_dim: int, max_action: float) -> Policy:
     log_prob = -act_dim * float(np.log(2 * max_action))
 

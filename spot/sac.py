@@ -1,0 +1,143 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018, "SAC: Algorithms and Applications"), member axis.
+
+The zoo's behaviour policies are trained with it (D4RL used rlkit SAC), and the stochastic SPOT
+variants and online fine-tuning reuse its tanh-Gaussian actor. Per step, on one minibatch:
+
+    critic:  y = r + gamma * (1 - d) * [min_i Q'_i(s', a') - alpha * log pi(a'|s')],  a' ~ pi(s')
+    actor:   E_s [ alpha * log pi(a|s) - min_i Q_i(s, a) ],  a ~ pi(s) reparameterised
+    alpha:   E_s [ -log alpha * (log pi(a|s) + target_entropy) ],  target_entropy = -dim(A)
+
+and a Polyak update of the critics' targets. rlkit's defaults: 256-256, lr 3e-4, batch 256,
+tau 0.005, log-std clamped to [-20, 2], alpha starting at 1.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from spot.agents import Batch, register
+from spot.nets import Critics, MemberMLP, soft_update
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+class TanhGaussianActor(nn.Module):
+    """a = max_action * tanh(u), u ~ N(mean(s), std(s)); one MLP with mean and log-std heads."""
+
+    def __init__(self, members: int, obs_dim: int, act_dim: int, max_action: float,
+                 hidden=(256, 256), dropout: float = 0.0):
+        super().__init__()
+        self.net = MemberMLP(members, obs_dim, hidden, 2 * act_dim, dropout)
+        self.max_action = max_action
+
+    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        mean, log_std = self.net(obs).chunk(2, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """A reparameterised action and its log-density under the squashed Gaussian."""
+        mean, log_std = self(obs)
+        std = log_std.exp()
+        u = mean + std * torch.randn_like(mean)
+        gaussian = (-0.5 * ((u - mean) / std).pow(2) - log_std
+                    - 0.5 * math.log(2 * math.pi)).sum(-1)
+        # log |d tanh(u) / du| = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
+        squash = (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
+        log_prob = gaussian - squash - u.shape[-1] * math.log(self.max_action)
+        return self.max_action * torch.tanh(u), log_prob
+
+    def mode(self, obs: Tensor) -> Tensor:
+        return self.max_action * torch.tanh(self(obs)[0])
+
+
+@dataclass
+class SACConfig:
+    discount: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    initial_alpha: float = 1.0
+    target_entropy: float | None = None  # None: -dim(A)
+    hidden: tuple[int, ...] = (256, 256)
+    batch_size: int = 256
+    normalize_states: bool = False
+
+
+@register("sac")
+class SAC:
+    Config = SACConfig
+
+    def __init__(self, config: SACConfig, obs_dim: int, act_dim: int, max_action: float,
+                 members: int = 1, device: str | torch.device = "cpu"):
+        self.config = config
+        self.actor = TanhGaussianActor(members, obs_dim, act_dim, max_action,
+                                       config.hidden).to(device)
+        self.critic = Critics(members, obs_dim, act_dim, 2, config.hidden).to(device)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = torch.full((members,), math.log(config.initial_alpha), device=device,
+                                    requires_grad=True)
+        self.target_entropy = (-float(act_dim) if config.target_entropy is None
+                               else config.target_entropy)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr)
+
+    def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
+        c = self.config
+        alpha = self.log_alpha.detach().exp().unsqueeze(1)  # (members, 1)
+        with torch.no_grad():
+            next_actions, next_log_prob = self.actor.sample(batch.next_observations)
+            next_q = self.critic_target(batch.next_observations, next_actions).min(dim=1).values
+            target = batch.rewards + c.discount * batch.not_dones * (
+                next_q - alpha * next_log_prob)
+        q = self.critic(batch.observations, batch.actions)
+        critic_loss = (q - target.unsqueeze(1)).pow(2).mean(dim=2).sum(dim=1)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()
+        self.critic_optimizer.step()
+
+        actions, log_prob = self.actor.sample(batch.observations)
+        q_pi = self.critic(batch.observations, actions).min(dim=1).values
+        actor_loss = (alpha * log_prob - q_pi).mean(dim=1)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.sum().backward(inputs=list(self.actor.parameters()))
+        self.actor_optimizer.step()
+
+        alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy).mean(dim=1))
+        self.alpha_optimizer.zero_grad(set_to_none=True)
+        alpha_loss.sum().backward()
+        self.alpha_optimizer.step()
+        soft_update(self.critic_target, self.critic, c.tau)
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(),
+                "q_mean": q[:, 0].detach().mean(dim=1), "alpha": alpha[:, 0],
+                "entropy": -log_prob.detach().mean(dim=1)}
+
+    @torch.no_grad()
+    def act(self, observations: Tensor) -> Tensor:
+        return self.actor.mode(observations)
+
+    @torch.no_grad()
+    def explore(self, observations: Tensor) -> Tensor:
+        return self.actor.sample(observations)[0]
+
+    def policy_state_dict(self) -> dict:
+        return self.actor.state_dict()
+
+    def state_dict(self) -> dict:
+        state = {name: getattr(self, name).state_dict() for name in (
+            "actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
+            "alpha_optimizer")}
+        return state | {"log_alpha": self.log_alpha.detach().clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        for name, value in state.items():
+            if name != "log_alpha":
+                getattr(self, name).load_state_dict(value)
