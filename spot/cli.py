@@ -66,11 +66,66 @@ def cmd_datasets_info(args: argparse.Namespace) -> int:
 
 
 def cmd_datasets_generate(args: argparse.Namespace) -> int:
-    from spot.data.zoo import generate
+    from spot.data.zoo import generate, record
 
+    if args.record and args.size is not None:
+        raise SpotError("--record applies to full-size datasets only (no --size)")
     for name in args.names:
-        path = generate(name, args.size, seed=args.seed, progress=not args.quiet)
+        path = generate(name, args.size, progress=not args.quiet)
         print(path)
+        if args.record:
+            print(json.dumps(record(name)))
+    return 0
+
+
+def cmd_datasets_list(args: argparse.Namespace) -> int:
+    from spot.data.zoo import LEVELS, policy_path, read_manifest, zoo_path
+    from spot.envs import ENVS
+
+    manifest = read_manifest()
+    for family in ENVS:
+        for level in LEVELS:
+            name = f"zoo/{family}-{level}"
+            needs = {"medium": ["medium"], "expert": ["expert"],
+                     "medium-expert": ["medium", "expert"]}.get(level, [])
+            state = "cached" if zoo_path(name).is_file() else (
+                "generatable" if all(policy_path(family, n).is_file() for n in needs)
+                and level != "medium-replay" else "needs the SAC behaviour run")
+            stats = manifest["datasets"].get(name, {})
+            score = (f"  score {stats['normalized_score']:.1f}" if "normalized_score" in stats
+                     else "")
+            print(f"{name:<28} {state}{score}")
+    return 0
+
+
+def cmd_datasets_select(args: argparse.Namespace) -> int:
+    from spot.data.zoo import record_references, select_policies
+
+    for family in args.envs:
+        entry = select_policies(family)
+        entry["references"] = record_references(family)
+        print(json.dumps({family: entry.get("policies", {}), "references": entry["references"]},
+                         indent=2))
+    return 0
+
+
+def cmd_datasets_verify(args: argparse.Namespace) -> int:
+    from spot.data.zoo import read_manifest, verify, zoo_path
+
+    listed = read_manifest()["datasets"]
+    present = [name for name in listed if zoo_path(name).is_file()]
+    problems = verify()
+    for problem in problems:
+        print(problem, file=sys.stderr)
+    print(f"verified {len(present)} of {len(listed)} manifest datasets in the cache: "
+          f"{'all match' if not problems else f'{len(problems)} problems'}")
+    return 1 if problems else 0
+
+
+def cmd_datasets_card(args: argparse.Namespace) -> int:
+    from spot.data.card import write_card
+
+    print(write_card(args.out))
     return 0
 
 
@@ -124,9 +179,22 @@ def build_parser() -> argparse.ArgumentParser:
     generate = datasets_commands.add_parser("generate", help="generate zoo datasets")
     generate.add_argument("names", nargs="+", metavar="NAME", help="zoo id, e.g. zoo/hopper-random")
     generate.add_argument("--size", type=int)
-    generate.add_argument("--seed", type=int, default=0)
+    generate.add_argument("--record", action="store_true",
+                          help="write the file's statistics and checksum into the manifest")
     generate.add_argument("--quiet", action="store_true")
     generate.set_defaults(func=cmd_datasets_generate)
+    listing = datasets_commands.add_parser("list", help="zoo datasets and their state")
+    listing.set_defaults(func=cmd_datasets_list)
+    select = datasets_commands.add_parser(
+        "select", help="ship the medium and expert snapshots of finished SAC runs")
+    select.add_argument("envs", nargs="+", metavar="ENV")
+    select.set_defaults(func=cmd_datasets_select)
+    verify = datasets_commands.add_parser(
+        "verify", help="recompute checksums and statistics of cached zoo files")
+    verify.set_defaults(func=cmd_datasets_verify)
+    card = datasets_commands.add_parser("card", help="write the dataset card")
+    card.add_argument("--out", default="reports/datasets.md")
+    card.set_defaults(func=cmd_datasets_card)
     behavior = datasets_commands.add_parser(
         "train-behavior", help="run (or resume) the SAC runs behind the zoo's datasets")
     behavior.add_argument("envs", nargs="+", metavar="ENV", help="hopper, walker2d, halfcheetah")

@@ -1,9 +1,10 @@
 """One trainer for every algorithm: gradient steps, evaluation, metrics, checkpoints, resume.
 
-A run is a directory (see `spot.runs`). Training state is checkpointed at every evaluation (and
-every ``checkpoint_every`` steps) together with the metric rows written so far and every RNG
-state, so a run killed at any point and restarted with the same config continues from its last
-checkpoint and ends with the same metrics, bit for bit, as a run that was never interrupted.
+A run is a directory (see `spot.runs`). Training state is checkpointed every ``checkpoint_every``
+steps (default: every evaluation) together with the metric rows so far and every RNG state, so a
+run killed at any point and restarted with the same config continues from its last checkpoint
+and ends with the same metrics, bit for bit, as a run that was never interrupted; ``metrics.csv``
+is rewritten at every evaluation and, on resume, from the checkpoint's rows.
 Metrics are averaged on the device over ``log_every`` steps; nothing synchronises with the host
 in between.
 """
@@ -219,8 +220,8 @@ class Trainer:
             step += 1
             bar.update(1)
             evaluate = step % t.eval_every == 0 or step == t.steps
-            checkpoint = evaluate or step % checkpoint_every == 0
-            if not (checkpoint or step % t.log_every == 0):
+            checkpoint = step % checkpoint_every == 0 or step == t.steps
+            if not (evaluate or checkpoint or step % t.log_every == 0):
                 continue
             means = {key: (sums[key] / counts[key]).cpu().numpy() for key in sums}
             sums.clear()
@@ -255,6 +256,7 @@ class Trainer:
                 if feed is not None:
                     state |= {"buffer": feed.buffer.state_dict(), "feed": feed.state_dict()}
                 atomic_torch_save(self.run.checkpoint_path, state)
+            if checkpoint or evaluate:
                 atomic_write_text(self.run.metrics_path, _metrics_csv(rows))
         bar.close()
         evaluator.close()

@@ -193,10 +193,14 @@ def test_zoo_random_is_d4rl_layout_and_reproducible(zoo_cache):
         np.testing.assert_array_equal(handle["observations"][()], first)
 
 
-def test_zoo_unknown_id_and_unavailable_level():
+def test_zoo_unknown_id_and_missing_policy(tmp_path, monkeypatch):
+    import spot.data.zoo as zoo
+
+    monkeypatch.setattr(zoo, "ASSETS", tmp_path)
+    monkeypatch.setattr(zoo, "MANIFEST", tmp_path / "manifest.json")
     with pytest.raises(DatasetError, match="unknown zoo dataset"):
         data.load("zoo/pendulum-random")
-    with pytest.raises(DatasetError, match="level 'medium' needs the zoo's SAC"):
+    with pytest.raises(DatasetError, match="no shipped medium policy for hopper"):
         data.load("zoo/hopper-medium", size=100)
 
 

@@ -63,7 +63,8 @@ def write_d4rl_hdf5(path: str | Path, arrays: dict[str, np.ndarray], metadata: d
         for key, value in arrays.items():
             handle.create_dataset(key, data=value, compression="gzip", compression_opts=4)
         for key, value in metadata.items():
-            handle.create_dataset(f"metadata/{key}", data=value)
+            handle.create_dataset(f"metadata/{key}",
+                                  data=str(value) if isinstance(value, str) else value)
     os.replace(temporary, path)
 
 

@@ -6,30 +6,50 @@ Collection follows D4RL's ``collect_data.py``: complete episodes only, then trun
 requested size; a step that hits the 1000-step limit is a timeout, never a terminal; ``infos/*``
 hold the MuJoCo state before the step and the behaviour policy's log-probability.
 
-Levels that need trained SAC behaviour policies (medium, expert, ...) arrive with the zoo issue;
-``random`` (a uniform random policy) is available now.
+The recipe (specs/data.md section 8): one SAC run per environment (`train_behavior`), a policy
+snapshot and a stochastic evaluation every 10k steps; ``medium`` is 1M stochastic steps of the
+first snapshot whose stochastic return is in D4RL's medium band, ``medium-replay`` the run's
+replay buffer up to that snapshot, ``expert`` 1M stochastic steps of the best snapshot,
+``medium-expert`` medium cut at its last episode end followed by expert, and ``random`` 1M
+uniform-random steps. The chosen snapshots are shipped in ``reproductions/zoo/policies`` with a
+manifest, so medium, expert, medium-expert and random regenerate anywhere in minutes.
 """
 from __future__ import annotations
 
+import csv
+import hashlib
+import json
 import os
 import re
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
+import h5py
 import mujoco
 import numpy as np
+import torch
 from tqdm import tqdm
 
-from spot.data.d4rl import write_d4rl_hdf5
+from spot.data.d4rl import ROW_KEYS, write_d4rl_hdf5
 from spot.data.dataset import episode_returns
+from spot.data.scores import D4RL_REF_SCORES, normalize
 from spot.envs import ENVS, env_info
 from spot.errors import DatasetError
+from spot.runs import atomic_write_text
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
-AVAILABLE_LEVELS = ("random",)
 FULL_SIZE = 1_000_000
 RECIPE_VERSION = 1
+LEVEL_SEEDS = {"random": 0, "medium": 1, "expert": 2}
+# D4RL's medium datasets average about these stochastic returns (specs/data.md, +-15%).
+MEDIUM_BAND = {"halfcheetah": (4000.0, 5000.0), "hopper": (1200.0, 1800.0),
+               "walker2d": (2500.0, 3300.0)}
+# Shipped behaviour policies and the manifest, in the repository beside the paper specs.
+ASSETS = Path(os.environ.get("SPOT_ZOO_ASSETS",
+                             Path(__file__).resolve().parents[2] / "reproductions" / "zoo"))
+MANIFEST = ASSETS / "manifest.json"
 _ZOO_ID = re.compile(r"^zoo/([a-z0-9]+)-([a-z-]+)$")
 
 # policy(observation, rng) -> (action, log_probability)
@@ -143,38 +163,284 @@ def rollout(env: gym.Env, policy: Policy, size: int, seed: int,
             for key, values in columns.items()}
 
 
-def generate(dataset_id: str, size: int | None = None, seed: int = 0,
-             progress: bool = True) -> Path:
-    """Generate zoo dataset ``dataset_id`` with ``size`` rows (1M by default) into the cache."""
-    family, level = parse_zoo_id(dataset_id)
-    if level not in AVAILABLE_LEVELS:
-        raise DatasetError(f"{dataset_id}: level '{level}' needs the zoo's SAC behaviour "
-                           f"policies, not available yet; available levels: "
-                           f"{', '.join(AVAILABLE_LEVELS)}")
-    size = FULL_SIZE if size is None else size
-    if size < 2:
-        raise DatasetError(f"{dataset_id}: size must be at least 2, got {size}")
-    info = env_info(family)
-    env = gym.make(info.gym_id)
-    policy = uniform_random_policy(info.act_dim, info.max_action)
-    arrays = rollout(env, policy, size, seed, progress, description=dataset_id)
-    env.close()
+class SnapshotPolicy:
+    """A SAC policy snapshot acting stochastically, its noise drawn from numpy's generator so a
+    collection is a pure function of (snapshot, seed)."""
+
+    def __init__(self, path: Path, family: str):
+        from spot.sac import SACConfig, TanhGaussianActor
+
+        self.info = env_info(family)
+        self.actor = TanhGaussianActor(1, self.info.obs_dim, self.info.act_dim,
+                                       self.info.max_action, SACConfig().hidden)
+        self.actor.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+        self.actor.eval()
+
+    def __call__(self, observation: np.ndarray, rng: np.random.Generator):
+        with torch.no_grad():
+            mean, log_std = (x[0, 0].double().numpy() for x in
+                             self.actor(torch.as_tensor(observation[None, None], dtype=torch.float32)))
+        noise = rng.standard_normal(mean.shape)
+        u = mean + np.exp(log_std) * noise
+        log_prob = (np.sum(-0.5 * noise**2 - log_std - 0.5 * np.log(2 * np.pi))
+                    - np.sum(2 * (np.log(2) - u - np.logaddexp(0, -2 * u)))
+                    - len(u) * np.log(self.info.max_action))
+        return (self.info.max_action * np.tanh(u)).astype(np.float32), float(log_prob)
+
+    def batch_mode(self, observations: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.actor.mode(torch.as_tensor(observations)).numpy()
+
+    def batch_sample(self, observations: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.actor.sample(torch.as_tensor(observations))[0].numpy()
+
+
+def content_checksum(path: Path) -> str:
+    """SHA-256 over every array of an HDF5 file (names, dtypes, shapes, bytes), sorted by
+    name: equal for equal data, whatever HDF5's own bookkeeping writes."""
+    digest = hashlib.sha256()
+    with h5py.File(path, "r") as handle:
+        names = []
+        handle.visititems(lambda name, node: names.append(name)
+                          if isinstance(node, h5py.Dataset) else None)
+        for name in sorted(names):
+            value = np.asarray(handle[name][()])
+            digest.update(f"{name}:{value.dtype.str}:{value.shape}".encode())
+            digest.update(value.tobytes() if value.dtype.kind != "O" else repr(value).encode())
+    return digest.hexdigest()
+
+
+def dataset_stats(arrays: dict[str, np.ndarray], family: str) -> dict:
     returns = episode_returns(arrays)
+    ref_min, ref_max = D4RL_REF_SCORES[family]
+    stats = {"rows": int(len(arrays["rewards"])), "episodes": int(returns.size),
+             "terminals": int(np.sum(arrays["terminals"])),
+             "timeouts": int(np.sum(arrays["timeouts"]))}
+    if returns.size:
+        stats |= {"return_mean": float(returns.mean()), "return_std": float(returns.std()),
+                  "return_min": float(returns.min()), "return_max": float(returns.max()),
+                  "normalized_score": float(normalize(returns.mean(), ref_min, ref_max))}
+    return stats
+
+
+def read_manifest() -> dict:
+    if MANIFEST.is_file():
+        return json.loads(MANIFEST.read_text())
+    return {"recipe_version": RECIPE_VERSION, "envs": {}, "datasets": {}}
+
+
+def write_manifest(manifest: dict) -> None:
+    MANIFEST.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(MANIFEST, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def policy_path(family: str, level: str) -> Path:
+    return ASSETS / "policies" / f"{family}-{level}.pt"
+
+
+def _behavior_metrics(family: str) -> list[dict]:
+    path = behavior_run_dir(family) / "metrics.csv"
+    if not path.is_file():
+        raise DatasetError(f"{family}: no SAC behaviour run at {path.parent} "
+                           f"(run: spot datasets train-behavior {family})")
+    with open(path) as handle:
+        return [row for row in csv.DictReader(handle) if row.get("eval_stochastic_return")]
+
+
+def select_policies(family: str) -> dict:
+    """Pick the medium and expert snapshots of ``family``'s SAC run and ship them.
+
+    medium: the first snapshot whose stochastic return (5 episodes) lies in the D4RL medium
+    band; expert: the snapshot with the best stochastic return. Copies both into
+    ``reproductions/zoo/policies`` and records them in the manifest.
+    """
+    rows = _behavior_metrics(family)
+    low, high = MEDIUM_BAND[family]
+    chosen = {}
+    medium = next((r for r in rows if low <= float(r["eval_stochastic_return"]) <= high), None)
+    if medium is not None:
+        chosen["medium"] = medium
+    if rows:
+        chosen["expert"] = max(rows, key=lambda r: float(r["eval_stochastic_return"]))
+    manifest = read_manifest()
+    entry = manifest["envs"].setdefault(family, {})
+    entry["behavior_run"] = {
+        "config": behavior_run_config(family), "steps_trained": int(rows[-1]["step"]) if rows
+        else 0, "medium_band": [low, high],
+        "selection": "medium: first snapshot whose 5-episode stochastic return is in the band; "
+                     "expert: the snapshot with the best 5-episode stochastic return"}
+    for level, row in chosen.items():
+        step = int(row["step"])
+        target = policy_path(family, level)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(behavior_run_dir(family) / "snapshots" / f"step_{step:08d}.pt", target)
+        entry.setdefault("policies", {})[level] = {
+            "file": str(target.relative_to(ASSETS)), "step": step,
+            "sha256": hashlib.sha256(target.read_bytes()).hexdigest(),
+            "stochastic_return_5ep": float(row["eval_stochastic_return"]),
+            "deterministic_return_5ep": float(row["eval_return"]),
+            "stochastic_score_5ep": float(row["eval_stochastic_score"])}
+    write_manifest(manifest)
+    return entry
+
+
+def _require_policy(dataset_id: str, family: str, level: str) -> Path:
+    path = policy_path(family, level)
+    if not path.is_file():
+        raise DatasetError(f"{dataset_id}: no shipped {level} policy for {family} at {path} "
+                           f"(train it: spot datasets train-behavior {family}, then "
+                           f"spot datasets select {family})")
+    return path
+
+
+def _collect(family: str, policy: Policy, size: int, seed: int, progress: bool,
+             description: str) -> dict[str, np.ndarray]:
+    env = gym.make(env_info(family).gym_id)
+    try:
+        return rollout(env, policy, size, seed, progress, description)
+    finally:
+        env.close()
+
+
+def _medium_replay(dataset_id: str, family: str, size: int | None) -> tuple[dict, dict]:
+    """The SAC run's replay buffer up to the medium snapshot (the last ``size`` rows of it)."""
+    manifest = read_manifest()
+    medium = manifest["envs"].get(family, {}).get("policies", {}).get("medium")
+    checkpoint = behavior_run_dir(family) / "checkpoint.pt"
+    if medium is None or not checkpoint.is_file():
+        raise DatasetError(f"{dataset_id}: needs the SAC behaviour run's replay buffer "
+                           f"({checkpoint}); regenerate it with: spot datasets train-behavior "
+                           f"{family} (it resumes; the medium snapshot is at step "
+                           f"{medium['step'] if medium else '?'})")
+    buffer = torch.load(checkpoint, map_location="cpu", weights_only=False)["buffer"]
+    stop = medium["step"]
+    if buffer["size"] < stop:
+        raise DatasetError(f"{dataset_id}: the behaviour run holds {buffer['size']} steps, "
+                           f"the medium snapshot is at step {stop}")
+    start = 0 if size is None else max(0, stop - size)
+    arrays = {key: value[0, start:stop].numpy() for key, value in buffer["data"].items()}
+    arrays["terminals"] = arrays["terminals"] > 0.5
+    arrays["timeouts"] = arrays["timeouts"] > 0.5
+    return arrays, {"behavior_step": stop, "buffer_rows": [start, stop]}
+
+
+def _medium_expert(family: str, size: int | None, progress: bool) -> tuple[dict, dict]:
+    """D4RL's stitch_dataset: medium cut after its last episode end, then expert, <= 2x size."""
+    parts = []
+    for level in ("medium", "expert"):
+        path = ensure_zoo(f"zoo/{family}-{level}", size, progress)
+        with h5py.File(path, "r") as handle:
+            parts.append({key: handle[key][()] for key in ROW_KEYS if key in handle})
+    medium, expert = parts
+    ends = np.flatnonzero(medium["terminals"] | medium["timeouts"])
+    cut = int(ends[-1]) + 1 if ends.size else 0
+    cap = 2 * (size or FULL_SIZE)
+    arrays = {key: np.concatenate([medium[key][:cut], expert[key]])[:cap] for key in medium}
+    return arrays, {"medium_rows": cut}
+
+
+def generate(dataset_id: str, size: int | None = None, progress: bool = True) -> Path:
+    """Generate zoo dataset ``dataset_id`` (``size`` rows; 1M by default) into the cache."""
+    family, level = parse_zoo_id(dataset_id)
+    if size is not None and size < 2:
+        raise DatasetError(f"{dataset_id}: size must be at least 2, got {size}")
+    rows = FULL_SIZE if size is None else size
+    info = env_info(family)
+    extra: dict = {}
+    if level == "random":
+        arrays = _collect(family, uniform_random_policy(info.act_dim, info.max_action), rows,
+                          LEVEL_SEEDS[level], progress, dataset_id)
+        recipe = "uniform random policy"
+    elif level in ("medium", "expert"):
+        path = _require_policy(dataset_id, family, level)
+        arrays = _collect(family, SnapshotPolicy(path, family), rows, LEVEL_SEEDS[level],
+                          progress, dataset_id)
+        recipe = f"stochastic rollouts of the SAC {level} snapshot"
+        extra = {"behavior_step": read_manifest()["envs"][family]["policies"][level]["step"],
+                 "policy_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    elif level == "medium-replay":
+        arrays, extra = _medium_replay(dataset_id, family, size)
+        recipe = "replay buffer of the SAC run up to the medium snapshot"
+    else:
+        arrays, extra = _medium_expert(family, size, progress)
+        recipe = "medium cut at its last episode end, then expert, capped at 2x size"
+    stats = dataset_stats(arrays, family)
     metadata = {
-        "source": "zoo",
-        "dataset_id": dataset_id,
-        "env_id": info.gym_id,
-        "level": level,
-        "recipe": f"D4RL recipe v{RECIPE_VERSION}: uniform random policy",
-        "recipe_version": RECIPE_VERSION,
-        "size": size,
-        "seed": seed,
-        "gymnasium_version": gym.__version__,
-        "mujoco_version": mujoco.__version__,
-        "numpy_version": np.__version__,
-        "behavior_return_mean": float(returns.mean()) if returns.size else float("nan"),
-        "behavior_episodes": int(returns.size),
-    }
+        "source": "zoo", "dataset_id": dataset_id, "env_id": info.gym_id, "level": level,
+        "recipe": f"D4RL recipe v{RECIPE_VERSION}: {recipe}", "recipe_version": RECIPE_VERSION,
+        "size": stats["rows"], "seed": LEVEL_SEEDS.get(level, -1),
+        "gymnasium_version": gym.__version__, "mujoco_version": mujoco.__version__,
+        "numpy_version": np.__version__, "torch_version": torch.__version__,
+        "behavior_return_mean": stats.get("return_mean", float("nan")),
+        "behavior_episodes": stats["episodes"], **extra}
     path = zoo_path(dataset_id, size)
     write_d4rl_hdf5(path, arrays, metadata)
     return path
+
+
+def record(dataset_id: str) -> dict:
+    """Add a generated full-size dataset's statistics and checksum to the manifest."""
+    family, _ = parse_zoo_id(dataset_id)
+    path = zoo_path(dataset_id)
+    with h5py.File(path, "r") as handle:
+        arrays = {key: handle[key][()] for key in ROW_KEYS if key in handle}
+    entry = dataset_stats(arrays, family) | {"checksum": content_checksum(path)}
+    manifest = read_manifest()
+    manifest["datasets"][dataset_id] = entry
+    manifest["versions"] = {"gymnasium": gym.__version__, "mujoco": mujoco.__version__,
+                            "numpy": np.__version__, "torch": torch.__version__}
+    write_manifest(manifest)
+    return entry
+
+
+def verify(progress: bool = True) -> list[str]:
+    """Recompute checksum and statistics of every cached full-size file in the manifest;
+    returns one line per problem (empty when all agree)."""
+    problems = []
+    for dataset_id, expected in sorted(read_manifest()["datasets"].items()):
+        path = zoo_path(dataset_id)
+        if not path.is_file():
+            continue
+        family, _ = parse_zoo_id(dataset_id)
+        with h5py.File(path, "r") as handle:
+            arrays = {key: handle[key][()] for key in ROW_KEYS if key in handle}
+        actual = dataset_stats(arrays, family) | {"checksum": content_checksum(path)}
+        for key, value in expected.items():
+            if isinstance(value, float) and np.isclose(value, actual.get(key, np.nan)):
+                continue
+            if actual.get(key) != value:
+                problems.append(f"{dataset_id}: {key} is {actual.get(key)}, manifest says {value}")
+    return problems
+
+
+REFERENCE_EPISODES = 100
+
+
+def reference_returns(family: str, episodes: int = REFERENCE_EPISODES) -> dict:
+    """The zoo's own v5 reference returns: a uniform random policy and the expert snapshot
+    (deterministic and stochastic), ``episodes`` seeded episodes each."""
+    from spot.evaluate import Evaluator
+
+    info = env_info(family)
+    evaluator = Evaluator(family, episodes, seeds=[0])
+    rng = np.random.default_rng(0)
+    references = {"episodes": episodes, "random": float(evaluator(
+        lambda obs: rng.uniform(-info.max_action, info.max_action,
+                                (*obs.shape[:-1], info.act_dim))).mean())}
+    expert_path = policy_path(family, "expert")
+    if expert_path.is_file():
+        expert = SnapshotPolicy(expert_path, family)
+        torch.manual_seed(0)
+        references["expert_deterministic"] = float(evaluator(expert.batch_mode).mean())
+        references["expert_stochastic"] = float(evaluator(expert.batch_sample).mean())
+    evaluator.close()
+    return references
+
+
+def record_references(family: str) -> dict:
+    manifest = read_manifest()
+    references = reference_returns(family)
+    manifest["envs"].setdefault(family, {})["references"] = references
+    write_manifest(manifest)
+    return references

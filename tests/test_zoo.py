@@ -1,0 +1,88 @@
+"""The zoo recipe on a miniature SAC run: selection, every level, manifest, verify."""
+from __future__ import annotations
+
+import csv
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+import spot.data.zoo as zoo
+from spot import data
+from spot.sac import TanhGaussianActor
+
+
+@pytest.fixture
+def behavior_run(tmp_path, monkeypatch):
+    """A fake finished Hopper SAC run: snapshots, stochastic evaluations and a replay buffer."""
+    monkeypatch.setattr(zoo, "ASSETS", tmp_path / "assets")
+    monkeypatch.setattr(zoo, "MANIFEST", tmp_path / "assets" / "manifest.json")
+    monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / "cache"))
+    run = zoo.behavior_run_dir("hopper")
+    (run / "snapshots").mkdir(parents=True)
+    returns = {10_000: 300.0, 20_000: 1300.0, 30_000: 1500.0, 40_000: 2900.0, 50_000: 2500.0}
+    with open(run / "metrics.csv", "w") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["step", "member", "eval_return", "eval_stochastic_return",
+                         "eval_stochastic_score"])
+        for step, value in returns.items():
+            torch.manual_seed(step)
+            actor = TanhGaussianActor(1, 11, 3, 1.0)
+            torch.save(actor.state_dict(), run / "snapshots" / f"step_{step:08d}.pt")
+            writer.writerow([step, 0, value + 100, value, value / 32.5])
+    n = 60_000
+    rng = np.random.default_rng(0)
+    terminals = np.zeros(n, dtype=np.float32)
+    terminals[99::100] = 1
+    buffer = {"size": n, "pointer": n, "data": {
+        "observations": torch.as_tensor(rng.normal(size=(1, n, 11)), dtype=torch.float32),
+        "actions": torch.as_tensor(rng.uniform(-1, 1, size=(1, n, 3)), dtype=torch.float32),
+        "rewards": torch.ones(1, n), "next_observations": torch.zeros(1, n, 11),
+        "terminals": torch.as_tensor(terminals)[None], "timeouts": torch.zeros(1, n)}}
+    torch.save({"buffer": buffer}, run / "checkpoint.pt")
+    return run
+
+
+def test_select_ships_the_first_in_band_and_the_best_snapshot(behavior_run):
+    entry = zoo.select_policies("hopper")
+    assert entry["policies"]["medium"]["step"] == 20_000
+    assert entry["policies"]["expert"]["step"] == 40_000
+    assert zoo.policy_path("hopper", "medium").is_file()
+
+
+def test_every_level_generates_in_d4rl_layout(behavior_run):
+    zoo.select_policies("hopper")
+    for level in ("medium", "expert", "medium-expert", "medium-replay"):
+        dataset = data.load(f"zoo/hopper-{level}", size=1500, progress=False)
+        assert dataset.source == "zoo", level
+    with h5py.File(zoo.zoo_path("zoo/hopper-medium", 1500)) as handle:
+        assert handle["metadata/behavior_step"][()] == 20_000
+        log_probs = handle["infos/action_log_probs"][()]
+        assert len(handle["observations"]) == 1500 and np.isfinite(log_probs).all()
+    with h5py.File(zoo.zoo_path("zoo/hopper-medium-expert", 1500)) as handle:
+        cut = handle["metadata/medium_rows"][()]
+        rows = len(handle["observations"])
+    assert 0 < cut <= 1500 and rows == min(3000, cut + 1500)
+    replay = data.load("zoo/hopper-medium-replay", size=1500, view="transitions",
+                       progress=False)
+    assert len(replay) == 1500 and replay.terminals.sum() == 15  # rows 18500..20000
+
+
+def test_collection_is_bit_for_bit_reproducible_and_verified(behavior_run):
+    zoo.select_policies("hopper")
+    path = zoo.generate("zoo/hopper-expert", size=800, progress=False)
+    first = zoo.content_checksum(path)
+    zoo.generate("zoo/hopper-expert", size=800, progress=False)
+    assert zoo.content_checksum(path) == first
+
+
+def test_verify_catches_a_changed_file(behavior_run, monkeypatch):
+    monkeypatch.setattr(zoo, "FULL_SIZE", 700)
+    zoo.generate("zoo/hopper-random", progress=False)
+    zoo.record("zoo/hopper-random")
+    assert zoo.verify() == []
+    with h5py.File(zoo.zoo_path("zoo/hopper-random"), "r+") as handle:
+        handle["rewards"][0] += 1.0
+    problems = zoo.verify()
+    assert any("checksum" in p for p in problems) and any("return_mean" in p for p in problems)
