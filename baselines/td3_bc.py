@@ -33,6 +33,7 @@ class TD3BCConfig:
     hidden: tuple[int, ...] = (256, 256)
     batch_size: int = 256
     normalize_states: bool = True
+    exploration_noise: float = 0.1  # online fine-tuning: N(0, (0.1 max_action)^2)
 
 
 @register("td3_bc")
@@ -85,6 +86,12 @@ class TD3BC:
     @torch.no_grad()
     def act(self, observations: Tensor) -> Tensor:
         return self.actor(observations)
+
+    @torch.no_grad()
+    def explore(self, observations: Tensor) -> Tensor:
+        action = self.actor(observations)
+        noise = torch.randn_like(action) * self.config.exploration_noise * self.max_action
+        return (action + noise).clamp(-self.max_action, self.max_action)
 
     def policy_state_dict(self) -> dict:
         return self.actor.state_dict()

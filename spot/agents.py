@@ -9,7 +9,8 @@ An algorithm is a config dataclass (defaults = the paper's hyperparameters) and 
 - ``explore(obs) -> Tensor``: actions for collecting data online (optional);
 - ``policy_state_dict()``: the acting network alone, for small policy snapshots (optional);
 - ``state_dict()`` / ``load_state_dict()``: networks *and* optimiser states;
-- optionally ``pretrain(dataset)`` for behaviour models.
+- optionally ``pretrain(dataset, normalizer, seeds, progress)`` for behaviour models;
+- optionally ``Config.defaults_for(dataset_name)``: per-dataset defaults (SPOT's lambda).
 
 Algorithms register under a name with ``@register("td3_bc")``; a variant is a config value.
 """
@@ -25,7 +26,7 @@ from spot.errors import SpotError
 ALGORITHMS: dict[str, type] = {}
 
 # Modules whose import registers algorithms.
-_ALGORITHM_MODULES = ("baselines.td3_bc", "spot.sac")
+_ALGORITHM_MODULES = ("baselines.td3_bc", "spot.sac", "spot.agent")
 
 
 class Batch(NamedTuple):

@@ -23,14 +23,62 @@ def cmd_train(args: argparse.Namespace) -> int:
                         view=args.view, steps=args.steps, seed=args.seed, members=args.members,
                         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                         log_every=min(args.log_every, args.eval_every), device=args.device)
-    config = resolve_config(train, dict(parse_override(text) for text in args.set))
+    overrides = dict(parse_override(text) for text in args.set)
+    for key in ("variant", "lam"):
+        if getattr(args, key) is not None:
+            overrides[key] = getattr(args, key)
+    config = resolve_config(train, overrides)
     out = args.out or _default_out(args, config_hash(config))
     print(f"run directory: {out}", file=sys.stderr)
-    result = Trainer(config, out, progress=not args.quiet).fit()
+    result = Trainer(config, out, progress=not args.quiet,
+                     pretrain_only=args.pretrain_only).fit()
+    if args.pretrain_only:
+        print("behaviour model trained and cached", file=sys.stderr)
+        return 0
     print(json.dumps({key: result[key] for key in (
         "status", "algo", "dataset", "data_source", "steps", "normalized_score",
         "behavior_score")} | {"run_dir": out}, indent=2))
     return 0
+
+
+def cmd_finetune(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from spot.runs import RunDir, config_hash
+    from spot.train import TrainConfig, Trainer, resolve_config
+
+    source = RunDir(args.source)
+    if source.result() is None or not source.checkpoint_path.is_file():
+        raise SpotError(f"{source.path}: not a finished run with a checkpoint to fine-tune from")
+    offline = json.loads(source.config_path.read_text())
+    train = TrainConfig(**offline["train"] | {
+        "online": True, "steps": args.steps, "random_steps": 0,
+        "init_from": str(source.path.resolve()), "eval_every": args.eval_every,
+        "eval_episodes": args.eval_episodes, "log_every": min(args.log_every, args.eval_every),
+        "buffer_capacity": min(2_000_000, source_rows(offline) + args.steps)})
+    overrides = offline["agent"] | {"lam_decay_steps": args.steps, "lam_end": args.lam_end}
+    if args.discount is not None:
+        overrides["discount"] = args.discount
+    if train.algo != "spot":
+        overrides = {k: v for k, v in overrides.items() if k not in ("lam_decay_steps",
+                                                                      "lam_end")}
+    config = resolve_config(train, overrides)
+    out = args.out or str(Path(args.source) / f"finetune-{config_hash(config)[:8]}")
+    print(f"run directory: {out}", file=sys.stderr)
+    result = Trainer(config, out, progress=not args.quiet).fit()
+    print(json.dumps({key: result[key] for key in ("status", "algo", "dataset", "steps",
+                                                   "normalized_score")} | {"run_dir": out},
+                     indent=2))
+    return 0
+
+
+def source_rows(offline_config: dict) -> int:
+    """Transitions of the offline run's dataset (the fine-tuning buffer starts with them)."""
+    from spot import data
+
+    train = offline_config["train"]
+    return len(data.load(train["dataset"], view=train["view"], size=train["dataset_size"],
+                         progress=False))
 
 
 def cmd_datasets_info(args: argparse.Namespace) -> int:
@@ -164,10 +212,27 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--device", default="cpu")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override an algorithm hyperparameter, e.g. --set alpha=5")
+    train.add_argument("--variant", help="an algorithm variant, e.g. SPOT's no_qnorm")
+    train.add_argument("--lam", type=float, help="SPOT's lambda (default: the dataset's)")
+    train.add_argument("--pretrain-only", action="store_true",
+                       help="only fit and cache the behaviour model")
     train.add_argument("--out",
                        help="run directory (default: runs/<algo>-<dataset>-s<seed>-<hash>)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train)
+
+    finetune = commands.add_parser("finetune", help="fine-tune a finished offline run online")
+    finetune.add_argument("--from", dest="source", required=True, metavar="RUN_DIR")
+    finetune.add_argument("--steps", type=int, required=True, help="online environment steps")
+    finetune.add_argument("--lam-end", type=float, default=0.2,
+                          help="lambda floor, as a fraction of its start (SPOT)")
+    finetune.add_argument("--discount", type=float, help="discount online (default: offline's)")
+    finetune.add_argument("--eval-every", type=int, default=5000)
+    finetune.add_argument("--eval-episodes", type=int, default=10)
+    finetune.add_argument("--log-every", type=int, default=1000)
+    finetune.add_argument("--out", help="run directory (default: RUN_DIR/finetune-<hash>)")
+    finetune.add_argument("--quiet", action="store_true")
+    finetune.set_defaults(func=cmd_finetune)
 
     datasets = commands.add_parser("datasets", help="inspect and generate datasets")
     datasets_commands = datasets.add_subparsers(dest="datasets_command", required=True)

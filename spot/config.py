@@ -19,7 +19,10 @@ def config_from_dict(cls, values: dict[str, Any], where: str = "config"):
         if key not in fields:
             raise SpotError(f"{where}: unknown key '{key}'; known keys: {', '.join(fields)}")
         kwargs[key] = _coerce(value, hints[key], f"{where}: key '{key}'")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ValueError as error:
+        raise SpotError(f"{where}: {error}") from None
 
 
 def _coerce(value, hint, where: str):

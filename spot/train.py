@@ -32,7 +32,7 @@ from spot.envs import env_info
 from spot.errors import SpotError
 from spot.evaluate import Evaluator
 from spot.normalization import StateNormalizer
-from spot.online import EnvironmentFeed, ReplayBuffer
+from spot.online import BUFFER_FIELDS, EnvironmentFeed, ReplayBuffer
 from spot.runs import RunDir, atomic_torch_save, atomic_write_text
 
 
@@ -61,6 +61,7 @@ class TrainConfig:
     online: bool = False
     random_steps: int = 0
     buffer_capacity: int | None = None
+    init_from: str | None = None  # fine-tuning: the offline run whose final state starts this one
 
     def __post_init__(self):
         for name in ("steps", "members", "eval_every", "eval_episodes", "log_every"):
@@ -77,9 +78,14 @@ class TrainConfig:
 
 
 def resolve_config(train: TrainConfig, agent_overrides: dict | None = None) -> dict:
-    """The full config of a run: trainer settings and the algorithm's config with defaults."""
+    """The full config of a run: trainer settings and the algorithm's config, with the paper's
+    defaults, then the dataset's own defaults (SPOT's per-dataset lambda), then overrides."""
     agent_cls = algorithm(train.algo)
-    agent_config = config_from_dict(agent_cls.Config, agent_overrides or {}, f"{train.algo} config")
+    values = {}
+    if train.dataset and hasattr(agent_cls.Config, "defaults_for"):
+        values = agent_cls.Config.defaults_for(train.dataset)
+    values |= agent_overrides or {}
+    agent_config = config_from_dict(agent_cls.Config, values, f"{train.algo} config")
     return {"train": dataclasses.asdict(train), "agent": dataclasses.asdict(agent_config)}
 
 
@@ -126,11 +132,13 @@ def machine() -> dict:
 class Trainer:
     """Trains one run (K members) into a run directory."""
 
-    def __init__(self, config: dict, run_dir: str | Path, progress: bool = True):
+    def __init__(self, config: dict, run_dir: str | Path, progress: bool = True,
+                 pretrain_only: bool = False):
         self.config = config
         self.train = config_from_dict(TrainConfig, config["train"], "train config")
         self.run = RunDir(run_dir)
         self.progress = progress
+        self.pretrain_only = pretrain_only
 
     def fit(self) -> dict:
         """Train to the end (or resume and finish); returns the contents of ``result.json``."""
@@ -157,13 +165,25 @@ class Trainer:
         normalizer = StateNormalizer.from_observations(
             dataset.observations if dataset else np.zeros((1, obs_dim), np.float32),
             enabled=agent_config.normalize_states and dataset is not None)
-        if hasattr(agent, "pretrain"):
-            agent.pretrain(dataset, normalizer)
+        if t.init_from is not None:
+            source = torch.load(RunDir(t.init_from).checkpoint_path, map_location=device,
+                                weights_only=False)
+            agent.load_state_dict(source["agent"])
+            normalizer = StateNormalizer.from_state_dict(source["normalizer"])
+        elif hasattr(agent, "pretrain"):
+            agent.pretrain(dataset, normalizer, t.member_seeds, self.progress)
+        if self.pretrain_only:
+            return {"status": "pretrained"}
 
         feed = None
         if t.online:
-            buffer = ReplayBuffer(t.members, t.buffer_capacity or t.steps, obs_dim, act_dim,
-                                  device)
+            preload = len(dataset) if dataset is not None else 0
+            buffer = ReplayBuffer(t.members, t.buffer_capacity or preload + t.steps, obs_dim,
+                                  act_dim, device)
+            if dataset is not None:  # fine-tuning starts from the whole dataset
+                fields = zip(BUFFER_FIELDS, self._to_device(dataset, normalizer, device),
+                             strict=True)
+                buffer.extend(**{key: value for key, value in fields})
             feed = EnvironmentFeed(family, t.member_seeds, buffer, normalizer)
             sample = partial(buffer.sample, agent_config.batch_size)
         else:
@@ -199,6 +219,7 @@ class Trainer:
         counts: dict[str, int] = {}
         episode_returns: list[float] = []
         checkpoint_every = t.checkpoint_every or t.eval_every
+        divergence_q = getattr(agent_config, "divergence_q", t.divergence_threshold)
         name = dataset.name if dataset else f"{t.env} (online)"
         bar = tqdm(total=t.steps, initial=step, disable=not self.progress, unit="step",
                    desc=f"{t.algo} {name}", mininterval=1.0, dynamic_ncols=True)
@@ -231,7 +252,7 @@ class Trainer:
             for k in range(t.members):
                 values = np.array([v[k] for v in means.values()])
                 if diverged_at[k] is None and (not np.isfinite(values).all() or abs(
-                        means.get("q_mean", np.zeros(t.members))[k]) > t.divergence_threshold):
+                        means.get("q_mean", np.zeros(t.members))[k]) > divergence_q):
                     diverged_at[k] = step
             if episode_returns:
                 for row in new_rows:
@@ -274,16 +295,20 @@ class Trainer:
 
     @staticmethod
     def _to_device(dataset: data.Dataset, normalizer: StateNormalizer, device: torch.device):
-        """The dataset as float32 tensors on the device, states normalised once, in Batch order."""
+        """The dataset as float32 tensors on the device, states normalised once (the order of
+        ``BUFFER_FIELDS``)."""
         fields = (normalizer(dataset.observations), dataset.actions, dataset.rewards,
-                  normalizer(dataset.next_observations), 1.0 - dataset.terminals)
+                  normalizer(dataset.next_observations), dataset.terminals, dataset.timeouts)
         return tuple(torch.as_tensor(np.ascontiguousarray(f), device=device) for f in fields)
 
     @staticmethod
     def _sample(tensors, members: int, batch_size: int) -> Batch:
         """Independent minibatch indices per member, drawn on the device."""
-        indices = torch.randint(len(tensors[0]), (members, batch_size), device=tensors[0].device)
-        return Batch(*(tensor[indices] for tensor in tensors))
+        observations, actions, rewards, next_observations, terminals, _ = tensors
+        indices = torch.randint(len(observations), (members, batch_size),
+                                device=observations.device)
+        return Batch(observations[indices], actions[indices], rewards[indices],
+                     next_observations[indices], 1.0 - terminals[indices])
 
     def _result(self, dataset: data.Dataset | None, rows: list[dict], step: int,
                 diverged_at: list, wall_time: float) -> dict:

@@ -132,3 +132,67 @@ def test_td3_bc_updates_actor_only_every_second_step():
                   torch.randn(1, 4, 3), torch.ones(1, 4))
     assert "actor_loss" not in agent.update(batch, step=0)
     assert "actor_loss" in agent.update(batch, step=1)
+
+
+def spot_config(**agent):
+    train = TrainConfig(algo="spot", dataset="zoo/hopper-random", dataset_size=3000, steps=200,
+                        eval_every=100, eval_episodes=2, log_every=100)
+    return resolve_config(train, {"behavior_steps": 150, "behavior_hidden": [32, 32]} | agent)
+
+
+def test_spot_behaviour_model_is_cached_and_does_not_change_results(tmp_path, zoo_cache):
+    from spot.behavior import behavior_cache_dir
+
+    before = set(behavior_cache_dir().glob("*.pt")) if behavior_cache_dir().exists() else set()
+    Trainer(spot_config(), tmp_path / "first", progress=False).fit()
+    trained = set(behavior_cache_dir().glob("*.pt")) - before
+    assert len(trained) == 1
+    # A variant of the same dataset and seed reuses the model; the result is the same run's.
+    Trainer(spot_config(), tmp_path / "second", progress=False).fit()
+    Trainer(spot_config(variant="no_qnorm"), tmp_path / "variant", progress=False).fit()
+    assert set(behavior_cache_dir().glob("*.pt")) - before == trained
+    first, second = ((tmp_path / r / "metrics.csv").read_text() for r in ("first", "second"))
+    assert first == second
+
+
+def test_pretrain_only_then_finetune_from_a_finished_run(tmp_path, capsys):
+    common = ["--algo", "spot", "--dataset", "zoo/hopper-random", "--size", "3000",
+              "--eval-episodes", "2", "--quiet", "--set", "behavior_steps=150",
+              "--set", "behavior_hidden=[32,32]"]
+    assert main(["train", *common, "--pretrain-only", "--out", str(tmp_path / "p")]) == 0
+    assert not (tmp_path / "p" / "result.json").exists()
+    out = tmp_path / "offline"
+    assert main(["train", *common, "--steps", "200", "--eval-every", "100", "--out",
+                 str(out)]) == 0
+    capsys.readouterr()
+    assert main(["finetune", "--from", str(out), "--steps", "300", "--eval-every", "150",
+                 "--eval-episodes", "2", "--out", str(tmp_path / "ft"), "--quiet"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["status"] == "finished" and printed["steps"] == 300
+    config = json.loads((tmp_path / "ft" / "config.json").read_text())
+    assert config["agent"]["lam_decay_steps"] == 300 and config["train"]["online"]
+    assert config["train"]["buffer_capacity"] == 2999 + 300
+
+
+def test_online_run_resumes_mid_episode_bit_for_bit(tmp_path):
+    """SAC online: kill -9 between checkpoints, rerun, same metrics as an unbroken run."""
+    script = tmp_path / "online.py"
+    script.write_text(
+        "import sys\n"
+        "from spot.train import Trainer, TrainConfig, resolve_config\n"
+        "config = resolve_config(TrainConfig(algo='sac', env='hopper', online=True, steps=1200,"
+        " random_steps=300, eval_every=400, eval_episodes=2, eval_stochastic=True,"
+        " checkpoint_every=300, log_every=200), {'hidden': [64, 64]})\n"
+        "Trainer(config, sys.argv[1], progress=False).fit()\n")
+    subprocess.run([sys.executable, str(script), str(tmp_path / "whole")], check=True)
+    killed = tmp_path / "killed"
+    process = subprocess.Popen([sys.executable, str(script), str(killed)])
+    deadline = time.monotonic() + 120
+    while not (killed / "checkpoint.pt").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (killed / "result.json").exists(), "the run finished before it was killed"
+    subprocess.run([sys.executable, str(script), str(killed)], check=True)
+    assert (killed / "metrics.csv").read_text() == (tmp_path / "whole" / "metrics.csv").read_text()

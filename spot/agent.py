@@ -1,0 +1,284 @@
+"""SPOT: Supported Policy Optimization (Wu et al., NeurIPS 2022).
+
+TD3 whose actor also minimises an estimate of the negative log behaviour density of its own
+action (paper Eq. 8, with Q normalisation):
+
+    L_actor = - mean_s Q1(s, pi(s)) / mean_s |Q1(s, pi(s))|  +  lambda * mean_s n(s, pi(s)),
+    n(s, a) ~= -log pi_beta(a|s)      (frozen behaviour model, gradient only through a)
+
+The behaviour model (a VAE by default) is fitted first and cached. Table 7's ablations are
+values of ``variant``:
+
+- ``gaussian``: a tanh-Gaussian behaviour model supplies n (exact, in nats);
+- ``no_qnorm``: the actor loss without the division by mean |Q1|;
+- ``stochastic`` / ``stochastic_entropy``: SAC as the base learner (tanh-Gaussian actor, actor
+  and critic target updated every step, no target actor), n on sampled actions, no entropy in
+  the critic's backup; ``stochastic_entropy`` adds alpha * log pi(a|s) to the actor loss with
+  SAC's automatic temperature.
+
+Where the authors' code differs from the paper, this follows the code:
+
+- Actor dropout (0.1 on Gym-MuJoCo) is active in the target actor inside the TD target and in
+  the actor during its own loss; only action selection runs without it.
+- The default penalty is SPOT's scaled negative ELBO (see `spot.behavior`), not nats: the
+  released per-dataset lambdas assume that scale.
+- Offline runs are stopped as diverged when the mean Q exceeds 1e4, as the authors' code does.
+
+Online fine-tuning decays lambda linearly: lambda_t = lambda * max(lam_end, 1 - t / T), reaching
+``lam_end`` x lambda at ``(1 - lam_end) T`` steps (``lam_decay_steps`` = T).
+"""
+from __future__ import annotations
+
+import copy
+import csv
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from spot.agents import Batch, register
+from spot.behavior import BehaviorConfig, fit_behavior, make_behavior_model
+from spot.nets import Critics, DeterministicActor, soft_update
+from spot.sac import TanhGaussianActor
+
+VARIANTS = ("spot", "gaussian", "no_qnorm", "stochastic", "stochastic_entropy")
+BEST_LAMBDA_CSV = Path(__file__).resolve().parents[1] / "reproductions" / "paper" / \
+    "spot_best_lambda.csv"
+
+
+@dataclass
+class SPOTConfig:
+    lam: float = 0.1
+    variant: str = "spot"
+    density: str = "elbo"  # "elbo" (SPOT's default) or "iwae"
+    num_samples: int = 1  # L, samples of the density estimate
+    discount: float = 0.99
+    tau: float = 0.005
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_freq: int = 2
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4  # stochastic_entropy only
+    hidden: tuple[int, ...] = (256, 256)
+    actor_dropout: float = 0.1
+    actor_init_w: float | None = None
+    critic_init_w: float | None = None
+    batch_size: int = 256
+    normalize_states: bool = True
+    divergence_q: float = 1e4
+    lam_decay_steps: int | None = None  # online fine-tuning: T of the linear decay
+    lam_end: float = 0.2
+    exploration_noise: float = 0.1  # online: N(0, (0.1 max_action)^2) on the actor's action
+    behavior_model: str = "vae"
+    behavior_hidden: tuple[int, ...] = (750, 750)
+    behavior_steps: int = 100_000
+    behavior_lr: float = 1e-3
+    behavior_batch_size: int = 256
+    beta: float = 0.5
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown SPOT variant {self.variant!r}; known: {', '.join(VARIANTS)}")
+        if self.variant == "gaussian":
+            self.behavior_model = "gaussian"
+
+    @property
+    def stochastic(self) -> bool:
+        return self.variant.startswith("stochastic")
+
+    @property
+    def behavior(self) -> BehaviorConfig:
+        return BehaviorConfig(self.behavior_model, self.behavior_hidden, self.behavior_steps,
+                              self.behavior_lr, self.behavior_batch_size, self.beta)
+
+    @classmethod
+    def defaults_for(cls, dataset: str) -> dict:
+        """The released config's settings for a dataset: its lambda, and the AntMaze ones."""
+        key = dataset.split("/")[-1].removesuffix("-v2").removesuffix("-v0")
+        with open(BEST_LAMBDA_CSV) as handle:
+            best = {row["dataset"].removesuffix("-v2"): float(row["lambda"])
+                    for row in csv.DictReader(handle)}
+        defaults = {"lam": best[key]} if key in best else {}
+        if key.startswith("antmaze"):
+            defaults |= {"actor_lr": 1e-4, "actor_dropout": 0.0, "actor_init_w": 1e-3,
+                         "critic_init_w": 3e-3, "normalize_states": False}
+        return defaults
+
+
+def _init_head(module: nn.Module, bound: float | None) -> None:
+    """U(-bound, bound) for the last layer's weight and bias (SPOT's AntMaze head init)."""
+    if bound is None:
+        return
+    last = [m for m in module.modules() if hasattr(m, "weight")][-1]
+    nn.init.uniform_(last.weight, -bound, bound)
+    nn.init.uniform_(last.bias, -bound, bound)
+
+
+@register("spot")
+class SPOT:
+    Config = SPOTConfig
+
+    def __init__(self, config: SPOTConfig, obs_dim: int, act_dim: int, max_action: float,
+                 members: int = 1, device: str | torch.device = "cpu"):
+        self.config = config
+        self.max_action = max_action
+        self.act_dim = act_dim
+        self.device = torch.device(device)
+        c = config
+        if c.stochastic:
+            self.actor = TanhGaussianActor(members, obs_dim, act_dim, max_action, c.hidden,
+                                           c.actor_dropout).to(device)
+        else:
+            self.actor = DeterministicActor(members, obs_dim, act_dim, max_action, c.hidden,
+                                            c.actor_dropout).to(device)
+        self.critic = Critics(members, obs_dim, act_dim, 2, c.hidden).to(device)
+        _init_head(self.actor, c.actor_init_w)
+        _init_head(self.critic, c.critic_init_w)
+        # The target actor stays in train mode: dropout is active in the TD target (authors' code).
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
+        self.log_alpha = torch.zeros(members, device=device, requires_grad=True)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=c.alpha_lr)
+        self.target_entropy = -float(act_dim)
+        self.behavior = make_behavior_model(members, obs_dim, act_dim, max_action,
+                                            c.behavior).to(device)
+        self.behavior.requires_grad_(False)
+
+    # ---- behaviour model -------------------------------------------------------------------
+
+    def pretrain(self, dataset, normalizer, seeds: list[int], progress: bool = True) -> None:
+        """Fit (or load from the cache) the frozen behaviour model on the dataset's (s, a)."""
+        c = self.config
+        observations = torch.as_tensor(normalizer(dataset.observations), device=self.device)
+        actions = torch.as_tensor(dataset.actions, device=self.device)
+        key = {"dataset": dataset.name, "rows": len(dataset), "view": dataset.view,
+               "normalize_states": c.normalize_states, "behavior": asdict(c.behavior),
+               "seeds": seeds, "device": self.device.type}
+        self.behavior.requires_grad_(True)
+        fit_behavior(self.behavior, observations, actions, c.behavior, seeds[0], key, progress)
+
+    def neg_log_density(self, obs: Tensor, action: Tensor) -> Tensor:
+        """-log pi_beta(a|s) estimate per member and sample, (K, B); gradient only into a."""
+        c = self.config
+        if c.behavior_model == "gaussian":
+            return self.behavior.neg_log_density(obs, action)
+        if c.density == "iwae":
+            return self.behavior.iwae_neg_log_density(obs, action, c.num_samples)
+        return self.behavior.elbo_neg_log_density(obs, action, c.num_samples)
+
+    def lam_at(self, step: int) -> float:
+        c = self.config
+        if c.lam_decay_steps is None:
+            return c.lam
+        return c.lam * max(c.lam_end, 1.0 - step / c.lam_decay_steps)
+
+    # ---- updates ---------------------------------------------------------------------------
+
+    def _critic_step(self, batch: Batch, next_actions: Tensor) -> dict[str, Tensor]:
+        with torch.no_grad():
+            next_q = self.critic_target(batch.next_observations, next_actions).min(dim=1).values
+            target = batch.rewards + self.config.discount * batch.not_dones * next_q
+        q = self.critic(batch.observations, batch.actions)
+        critic_loss = (q - target.unsqueeze(1)).pow(2).mean(dim=2).sum(dim=1)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()
+        self.critic_optimizer.step()
+        return {"critic_loss": critic_loss.detach(), "q_mean": q[:, 0].detach().mean(dim=1)}
+
+    def actor_loss(self, q: Tensor, neg_log_density: Tensor, lam: float) -> Tensor:
+        """Per member (K,): -mean Q / mean|Q| (detached; off for ``no_qnorm``) + lam * mean n."""
+        q_term = q.mean(dim=1)
+        if self.config.variant != "no_qnorm":
+            q_term = q_term / q.abs().mean(dim=1).detach()
+        return -q_term + lam * neg_log_density.mean(dim=1)
+
+    def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
+        if self.config.stochastic:
+            return self._update_stochastic(batch, step)
+        c = self.config
+        with torch.no_grad():
+            noise = (torch.randn_like(batch.actions) * c.policy_noise * self.max_action).clamp(
+                -c.noise_clip * self.max_action, c.noise_clip * self.max_action)
+            next_actions = (self.actor_target(batch.next_observations) + noise).clamp(
+                -self.max_action, self.max_action)
+        metrics = self._critic_step(batch, next_actions)
+        if (step + 1) % c.policy_freq == 0:
+            pi = self.actor(batch.observations)
+            q = self.critic(batch.observations, pi)[:, 0]
+            penalty = self.neg_log_density(batch.observations, pi)
+            loss = self.actor_loss(q, penalty, self.lam_at(step))
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            loss.sum().backward(inputs=list(self.actor.parameters()))
+            self.actor_optimizer.step()
+            soft_update(self.critic_target, self.critic, c.tau)
+            soft_update(self.actor_target, self.actor, c.tau)
+            metrics |= {"actor_loss": loss.detach(), "penalty": penalty.detach().mean(dim=1)}
+        return metrics
+
+    def _update_stochastic(self, batch: Batch, step: int) -> dict[str, Tensor]:
+        c = self.config
+        with torch.no_grad():
+            next_actions, _ = self.actor.sample(batch.next_observations)
+        metrics = self._critic_step(batch, next_actions)  # no entropy in the backup
+        actions, log_prob = self.actor.sample(batch.observations)
+        q = self.critic(batch.observations, actions)[:, 0]
+        penalty = self.neg_log_density(batch.observations, actions)
+        loss = self.actor_loss(q, penalty, self.lam_at(step))
+        if c.variant == "stochastic_entropy":
+            alpha = self.log_alpha.detach().exp()
+            loss = loss + alpha * log_prob.mean(dim=1)
+            alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy).mean(1))
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.sum().backward()
+            self.alpha_optimizer.step()
+            metrics["alpha"] = alpha
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.sum().backward(inputs=list(self.actor.parameters()))
+        self.actor_optimizer.step()
+        soft_update(self.critic_target, self.critic, c.tau)
+        return metrics | {"actor_loss": loss.detach(), "penalty": penalty.detach().mean(dim=1),
+                          "entropy": -log_prob.detach().mean(dim=1)}
+
+    # ---- acting ----------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def act(self, observations: Tensor) -> Tensor:
+        """Deterministic action, dropout off."""
+        self.actor.eval()
+        action = self.actor.mode(observations) if self.config.stochastic else self.actor(
+            observations)
+        self.actor.train()
+        return action
+
+    @torch.no_grad()
+    def explore(self, observations: Tensor) -> Tensor:
+        """Online: the actor's action plus N(0, (0.1 max_action)^2), clipped to the bounds."""
+        if self.config.stochastic:
+            self.actor.eval()
+            action = self.actor.sample(observations)[0]
+            self.actor.train()
+            return action
+        noise = torch.randn(*observations.shape[:-1], self.act_dim, device=observations.device)
+        return (self.act(observations) + self.config.exploration_noise * self.max_action
+                * noise).clamp(-self.max_action, self.max_action)
+
+    def policy_state_dict(self) -> dict:
+        return self.actor.state_dict()
+
+    def state_dict(self) -> dict:
+        state = {name: getattr(self, name).state_dict() for name in (
+            "actor", "critic", "actor_target", "critic_target", "actor_optimizer",
+            "critic_optimizer", "alpha_optimizer", "behavior")}
+        return state | {"log_alpha": self.log_alpha.detach().clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        for name, value in state.items():
+            if name != "log_alpha":
+                getattr(self, name).load_state_dict(value)
+
