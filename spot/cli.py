@@ -81,6 +81,33 @@ def source_rows(offline_config: dict) -> int:
                          progress=False))
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from spot.report import build_report
+    from spot.sweep import expand, load_spec, run_grid
+
+    spec = load_spec(args.name)
+    cells = expand(spec, spec.profile(args.profile))
+    counts = run_grid(cells, executor=args.executor, jobs=args.jobs)
+    out = build_report(spec, args.profile)
+    print(f"report: {out / 'report.md'}")
+    return 1 if counts["failed"] else 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from spot.report import build_report
+    from spot.sweep import load_spec
+
+    print(build_report(load_spec(args.name), args.profile) / "report.md")
+    return 0
+
+
+def cmd_check_regression(args: argparse.Namespace) -> int:
+    from spot.regression import check_regression
+
+    return check_regression(args.name, args.profile, executor=args.executor, jobs=args.jobs,
+                            update=args.update)
+
+
 def cmd_datasets_info(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -233,6 +260,26 @@ def build_parser() -> argparse.ArgumentParser:
     finetune.add_argument("--out", help="run directory (default: RUN_DIR/finetune-<hash>)")
     finetune.add_argument("--quiet", action="store_true")
     finetune.set_defaults(func=cmd_finetune)
+
+    reproduce = commands.add_parser("reproduce", help="run a paper table's grid and report it")
+    reproduce.add_argument("name", help="a spec in reproductions/, e.g. table7")
+    reproduce.add_argument("--profile", default="quick", choices=("smoke", "quick", "paper"))
+    reproduce.add_argument("--executor", default="local", choices=("local", "process"))
+    reproduce.add_argument("--jobs", type=int, default=1)
+    reproduce.set_defaults(func=cmd_reproduce)
+    report = commands.add_parser("report", help="rebuild a report from its run directories")
+    report.add_argument("name")
+    report.add_argument("--profile", default="quick", choices=("smoke", "quick", "paper"))
+    report.set_defaults(func=cmd_report)
+    regression = commands.add_parser(
+        "check-regression", help="rerun the regression spec and compare with committed scores")
+    regression.add_argument("name", nargs="?", default="regression")
+    regression.add_argument("--profile", default="smoke")
+    regression.add_argument("--executor", default="local", choices=("local", "process"))
+    regression.add_argument("--jobs", type=int, default=1)
+    regression.add_argument("--update", action="store_true",
+                            help="write the scores as the new expected ones")
+    regression.set_defaults(func=cmd_check_regression)
 
     datasets = commands.add_parser("datasets", help="inspect and generate datasets")
     datasets_commands = datasets.add_subparsers(dest="datasets_command", required=True)

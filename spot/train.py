@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import datetime
 import io
 import platform
 import random
+import subprocess
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -120,6 +122,19 @@ def _metrics_csv(rows: list[dict]) -> str:
     writer.writeheader()
     writer.writerows(rows)
     return buffer.getvalue()
+
+
+def git_commit() -> str | None:
+    """The suite's commit, with ``-dirty`` when the tree has uncommitted changes."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root,
+                                capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit + ("-dirty" if dirty.strip() else "")
 
 
 def machine() -> dict:
@@ -337,5 +352,6 @@ class Trainer:
             "normalized_score": float(np.mean(healthy)) if healthy else None,
             "behavior_score": float(behavior.mean()) if behavior.size else None,
             "wall_time_s": round(wall_time, 1), "steps_per_s": round(step / wall_time, 1),
-            "machine": machine(),
+            "machine": machine(), "commit": git_commit(),
+            "finished_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         }

@@ -40,7 +40,7 @@ def behavior_run(tmp_path, monkeypatch):
         "actions": torch.as_tensor(rng.uniform(-1, 1, size=(1, n, 3)), dtype=torch.float32),
         "rewards": torch.ones(1, n), "next_observations": torch.zeros(1, n, 11),
         "terminals": torch.as_tensor(terminals)[None], "timeouts": torch.zeros(1, n)}}
-    torch.save({"buffer": buffer}, run / "checkpoint.pt")
+    torch.save({"buffer": buffer, "step": n, "elapsed_s": 600.0}, run / "checkpoint.pt")
     return run
 
 
@@ -48,6 +48,8 @@ def test_select_ships_the_first_in_band_and_the_best_snapshot(behavior_run):
     entry = zoo.select_policies("hopper")
     assert entry["policies"]["medium"]["step"] == 20_000
     assert entry["policies"]["expert"]["step"] == 40_000
+    assert entry["medium_replay"]["rows"] == 20_000
+    assert entry["medium_replay"]["estimated_hours"] == pytest.approx(20_000 / 100 / 3600, 0.01)
     assert zoo.policy_path("hopper", "medium").is_file()
 
 

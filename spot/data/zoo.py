@@ -270,6 +270,19 @@ def select_policies(family: str) -> dict:
         else 0, "medium_band": [low, high],
         "selection": "medium: first snapshot whose 5-episode stochastic return is in the band; "
                      "expert: the snapshot with the best 5-episode stochastic return"}
+    checkpoint = behavior_run_dir(family) / "checkpoint.pt"
+    if "medium" in chosen and checkpoint.is_file():
+        state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+        rate = state["step"] / max(state["elapsed_s"], 1e-9)
+        medium_step = int(chosen["medium"]["step"])
+        entry["medium_replay"] = {
+            "rows": medium_step, "behavior_steps_per_s": round(rate, 1),
+            "how": f"rerun the recorded SAC run (spot datasets train-behavior {family}) to "
+                   f"step {medium_step} or beyond, then spot datasets generate "
+                   f"zoo/{family}-medium-replay; the run is deterministic on the same machine "
+                   f"and library versions, and its buffer's first {medium_step} rows are the "
+                   f"dataset",
+            "estimated_hours": round(medium_step / rate / 3600, 2)}
     for level, row in chosen.items():
         step = int(row["step"])
         target = policy_path(family, level)

@@ -1,0 +1,60 @@
+# Table 7 of the SPOT paper (supplementary material): ablations of SPOT's components, each a
+# variant of the same agent. Scores are D4RL-normalised, mean and std over seeds.
+name: table7
+title: "Table 7: ablation of SPOT's components"
+description: >
+  SPOT against four ablations: a tanh-Gaussian behaviour model instead of the VAE, the actor
+  loss without Q normalisation, and SAC as the base learner without and with the entropy term.
+  Each variant uses the released per-dataset lambda.
+methods:
+  - {key: gaussian, algo: spot, label: Gaussian, config: {variant: gaussian}, paper: gaussian}
+  - {key: no_qnorm, algo: spot, label: "w/o Q norm", config: {variant: no_qnorm}, paper: wo_qnorm}
+  - {key: stochastic, algo: spot, label: "Stochastic w/o ent", config: {variant: stochastic}, paper: stoch_wo_ent}
+  - {key: stochastic_entropy, algo: spot, label: "Stochastic w/ ent", config: {variant: stochastic_entropy}, paper: stoch_w_ent}
+  - {key: spot, algo: spot, label: SPOT, config: {}, paper: spot}
+datasets:
+  - halfcheetah-medium-expert
+  - hopper-medium-expert
+  - walker2d-medium-expert
+  - halfcheetah-medium
+  - hopper-medium
+  - walker2d-medium
+  - halfcheetah-medium-replay
+  - hopper-medium-replay
+  - walker2d-medium-replay
+  - antmaze-umaze
+  - antmaze-umaze-diverse
+  - antmaze-medium-play
+  - antmaze-medium-diverse
+  - antmaze-large-play
+  - antmaze-large-diverse
+paper:
+  file: paper/table7_ablation.csv
+  suffix: "-v2"
+  seeds: 5
+figure: bars
+profiles:
+  smoke:
+    description: every cell on tiny random-policy zoo data; checks the pipeline, not scores
+    data: "zoo/{env}-random"
+    size: 2000
+    steps: 200
+    seeds: [0]
+    eval_every: 100
+    eval_episodes: 2
+    agent: {behavior_steps: 100}
+  quick:
+    description: the zoo at full size, 2 seeds, 50k steps, behaviour models 20k steps
+    data: "zoo/{env}-{level}"
+    steps: 50000
+    seeds: [0, 1]
+    eval_every: 5000
+    eval_episodes: 10
+    agent: {behavior_steps: 20000}
+  paper:
+    description: the paper's protocol on D4RL v2 files (1M steps, 1e5 behaviour steps, 5 seeds)
+    data: "{env}-{level}-v2"
+    steps: 1000000
+    seeds: [0, 1, 2, 3, 4]
+    eval_every: 5000
+    eval_episodes: 10

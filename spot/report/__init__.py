@@ -1,0 +1,197 @@
+"""Reports are pure: run directories + the paper's numbers -> Markdown, PNG and PDF.
+
+`build_report` never trains: it reads each cell's ``result.json`` (or ``failed.json``), puts the
+reproduction beside the paper value with the difference, and states the profile, seeds, steps,
+data source, machine, commit and dates the runs themselves recorded.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jinja2
+import numpy as np
+import pandas as pd
+
+from spot.sweep import REPRODUCTIONS, Spec, expand
+
+TEMPLATES = jinja2.Environment(
+    loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"),
+    keep_trailing_newline=True, autoescape=False)
+
+
+def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
+    """One row per cell: method, dataset, seed, status, score, and what the run recorded."""
+    rows = []
+    for cell in expand(spec, spec.profile(profile_name)):
+        row = {"method": cell.method.key, "dataset": cell.dataset, "seed": cell.seed,
+               "status": cell.status, "score": np.nan, "reason": cell.skipped}
+        if cell.run_dir is not None:
+            row["run_dir"] = str(cell.run_dir)
+            result_path, failed_path = cell.run_dir / "result.json", cell.run_dir / "failed.json"
+            if result_path.is_file():
+                result = json.loads(result_path.read_text())
+                row |= {"score": result["normalized_score"] if result["normalized_score"]
+                        is not None else np.nan, "data_source": result["data_source"],
+                        "behavior_score": result.get("behavior_score"),
+                        "commit": result.get("commit"), "finished_at": result.get("finished_at"),
+                        "processor": _machine_line(result.get("machine", {}))}
+                if result["status"] == "diverged":
+                    steps = [m["diverged_at"] for m in result["members"] if m["diverged"]]
+                    row["reason"] = f"diverged at step {min(steps)}"
+            elif failed_path.is_file():
+                row["reason"] = json.loads(failed_path.read_text())["reason"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _machine_line(machine: dict) -> str:
+    parts = [machine.get("platform"), f"{machine.get('threads')} threads",
+             f"torch {machine.get('torch')}", machine.get("cuda")]
+    return ", ".join(str(p) for p in parts if p and p != "None threads")
+
+
+def paper_scores(spec: Spec) -> pd.DataFrame:
+    """The paper's mean and std per (dataset row, method key); empty without a paper file."""
+    if not spec.paper.get("file"):
+        return pd.DataFrame(columns=["dataset", "method", "paper_mean", "paper_std"])
+    table = pd.read_csv(REPRODUCTIONS / spec.paper["file"])
+    suffix = spec.paper.get("suffix", "")
+    rows = []
+    for _, line in table.iterrows():
+        dataset = line["dataset"].removesuffix(suffix)
+        for method in spec.methods:
+            if method.paper and f"{method.paper}_mean" in table.columns:
+                rows.append({"dataset": dataset, "method": method.key,
+                             "paper_mean": line[f"{method.paper}_mean"],
+                             "paper_std": line.get(f"{method.paper}_std", np.nan)})
+    return pd.DataFrame(rows)
+
+
+def summarize(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
+    """Mean, std and seed count per (dataset, method), merged with the paper's numbers."""
+    finished = frame[frame["status"].isin(["finished", "diverged"])]
+    stats = (finished.groupby(["dataset", "method"])["score"]
+             .agg(mean="mean", std=lambda s: s.std(ddof=0), n="count").reset_index())
+    cells = frame[["dataset", "method"]].drop_duplicates()
+    merged = cells.merge(stats, how="left", on=["dataset", "method"])
+    merged = merged.merge(paper_scores(spec), how="left", on=["dataset", "method"])
+    merged["difference"] = merged["mean"] - merged["paper_mean"]
+    return merged
+
+
+def _cell_text(row: pd.Series, frame: pd.DataFrame) -> str:
+    subset = frame[(frame["dataset"] == row["dataset"]) & (frame["method"] == row["method"])]
+    if pd.isna(row["mean"]):
+        reasons = sorted({r for r in subset["reason"].dropna()})
+        status = sorted(set(subset["status"]))
+        text = "; ".join(reasons) if reasons else ", ".join(status)
+    else:
+        text = f"{row['mean']:.1f} ± {row['std']:.1f}"
+        if row["n"] < len(subset):
+            text += f" ({int(row['n'])}/{len(subset)} seeds)"
+    if not pd.isna(row.get("paper_mean")):
+        paper = f"paper {row['paper_mean']:.1f}"
+        if not pd.isna(row["difference"]):
+            paper += f", Δ {row['difference']:+.1f}"
+        text += f"<br>{paper}"
+    return text
+
+
+def score_table(spec: Spec, frame: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """Datasets as rows, methods as columns, plus the data's own behaviour score."""
+    labels = {m.key: m.label for m in spec.methods}
+    table = pd.DataFrame(index=spec.datasets, columns=[labels[m.key] for m in spec.methods])
+    for _, row in summary.iterrows():
+        table.loc[row["dataset"], labels[row["method"]]] = _cell_text(row, frame)
+    behavior = frame.groupby("dataset")["behavior_score"].first() if (
+        "behavior_score" in frame) else pd.Series(dtype=float)
+    table.insert(0, "data (behaviour)", [f"{behavior.get(d):.1f}" if pd.notna(
+        behavior.get(d, np.nan)) else "—" for d in spec.datasets])
+    totals = {}
+    for method in spec.methods:
+        rows = summary[summary["method"] == method.key]
+        done = rows.dropna(subset=["mean"])
+        if len(done):
+            paper = done["paper_mean"].sum(min_count=1)
+            totals[labels[method.key]] = (f"{done['mean'].sum():.1f} over {len(done)} rows"
+                                          + (f"<br>paper {paper:.1f} on the same rows"
+                                             if pd.notna(paper) else ""))
+    if totals:
+        table.loc["total"] = {"data (behaviour)": ""} | totals
+    table.index.name = "dataset"
+    return table.fillna("—")
+
+
+def bar_figure(spec: Spec, summary: pd.DataFrame, path: Path) -> str:
+    """Grouped bars per dataset: reproduction mean ± std, the paper's mean as a black tick."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    datasets = [d for d in spec.datasets if summary[(summary["dataset"] == d)]["mean"].notna()
+                .any() or summary[(summary["dataset"] == d)]["paper_mean"].notna().any()]
+    datasets = [d for d in datasets if not d.startswith("antmaze")] or datasets
+    width = 0.8 / len(spec.methods)
+    figure, axis = plt.subplots(figsize=(max(6.0, 1.3 * len(datasets)), 3.6), dpi=120)
+    x = np.arange(len(datasets))
+    for i, method in enumerate(spec.methods):
+        rows = summary[summary["method"] == method.key].set_index("dataset").reindex(datasets)
+        offset = x - 0.4 + width * (i + 0.5)
+        axis.bar(offset, rows["mean"].fillna(0), width, yerr=rows["std"].fillna(0),
+                 label=method.label, capsize=2)
+        axis.scatter(offset, rows["paper_mean"], marker="_", color="black", s=120, zorder=3,
+                     label="paper" if i == 0 else None)
+    axis.set_xticks(x, [d.replace("-", "\n", 1) for d in datasets], fontsize=7)
+    axis.set_ylabel("normalised score")
+    axis.legend(fontsize=7, ncol=3)
+    axis.grid(axis="y", alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, metadata={"Software": None})
+    plt.close(figure)
+    return path.name
+
+
+def _joined(values) -> str:
+    values = sorted({str(v) for v in values if isinstance(v, str) and v})
+    return "; ".join(values) if values else "none finished yet"
+
+
+def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")) -> Path:
+    """Write ``report.md``, the figure PNG and ``report.pdf`` for a spec and profile."""
+    profile = spec.profile(profile_name)
+    frame = collect(spec, profile_name)
+    summary = summarize(spec, frame)
+    out = out_root / spec.name / profile_name
+    out.mkdir(parents=True, exist_ok=True)
+    table = score_table(spec, frame, summary)
+    figure = bar_figure(spec, summary, out / "figure.png") if spec.figure == "bars" else None
+    counts = frame["status"].value_counts().to_dict()
+    problems = [f"{r.method} on {r.dataset}, seed {r.seed}: {r.status}"
+                + (f" ({r.reason})" if isinstance(r.reason, str) else "")
+                for r in frame.itertuples() if r.status not in ("finished", "skipped")]
+    finished = frame.get("finished_at", pd.Series(dtype=str)).dropna()
+    context = {
+        "name": spec.name, "title": spec.title, "description": spec.description.strip(),
+        "profile": profile, "paper_seeds": spec.paper.get("seeds", "?"),
+        "data_sources": _joined(frame.get("data_source", [])) + f" (`{profile.data}`"
+        + (f", {profile.size:,} rows" if profile.size else "") + ")",
+        "counts": ", ".join(f"{n} {status}" for status, n in sorted(counts.items())),
+        "machines": _joined(frame.get("processor", [])),
+        "commits": _joined(frame.get("commit", [])),
+        "finished": f"{finished.min()} to {finished.max()}" if len(finished) else "none yet",
+        "data_note": ("Zoo data is generated locally on gymnasium v5 with D4RL's recipe: it is "
+                      "not D4RL, so differences from the paper mix the method and the data."
+                      if profile.data.startswith("zoo/") else ""),
+        "table": table.to_markdown(), "figure": figure,
+        "figure_caption": f"{spec.title}: reproduction (bars, ± std over seeds) and paper "
+                          f"(black ticks), profile {profile.name}",
+        "problems": problems, "paper_file": spec.paper.get("file", "—"),
+    }
+    markdown = TEMPLATES.get_template("report.md.j2").render(**context)
+    (out / "report.md").write_text(markdown)
+    from spot.report.pdf import write_pdf
+
+    write_pdf(out / "report.pdf", context, table, out / figure if figure else None)
+    return out

@@ -1,0 +1,69 @@
+"""The PDF twin of report.md, laid out with ReportLab (pure Python wheels, no system libraries)."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pandas as pd
+from reportlab.lib import colors
+from reportlab.lib.pagesizes import A4, landscape
+from reportlab.lib.styles import getSampleStyleSheet
+from reportlab.lib.units import cm
+from reportlab.platypus import Image, Paragraph, SimpleDocTemplate, Spacer, Table, TableStyle
+
+
+def _inline(text: str) -> str:
+    """Markdown's `code` and **bold** to ReportLab's inline markup; <br> kept."""
+    text = str(text).replace("&", "&amp;").replace("<br>", "\n")
+    text = text.replace("<", "&lt;").replace(">", "&gt;").replace("\n", "<br/>")
+    text = re.sub(r"`([^`]+)`", r"<font face='Courier'>\1</font>", text)
+    return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", text)
+
+
+def write_pdf(path: Path, context: dict, table: pd.DataFrame, figure: Path | None) -> None:
+    styles = getSampleStyleSheet()
+    small = styles["BodyText"].clone("small", fontSize=7, leading=8.5)
+    document = SimpleDocTemplate(str(path), pagesize=landscape(A4), leftMargin=1.2 * cm,
+                                 rightMargin=1.2 * cm, topMargin=1.2 * cm, bottomMargin=1.2 * cm,
+                                 title=context["title"], author="spot report", creator="spot",
+                                 producer="spot", invariant=1)
+    profile = context["profile"]
+    provenance = [
+        ("profile", f"{profile.name}: {profile.description}"),
+        ("seeds", f"{', '.join(map(str, profile.seeds))} (the paper used "
+                  f"{context['paper_seeds']})"),
+        ("gradient steps", f"{profile.steps:,} per run, evaluation every "
+                           f"{profile.eval_every:,} steps over {profile.eval_episodes} episodes"),
+        ("data source", context["data_sources"]), ("runs", context["counts"]),
+        ("machine", context["machines"]), ("commit", context["commits"]),
+        ("runs finished", context["finished"]),
+    ]
+    story = [Paragraph(_inline(context["title"]), styles["Title"]),
+             Paragraph(_inline(context["description"]), styles["BodyText"]), Spacer(1, 6),
+             Table([[Paragraph(_inline(k), small), Paragraph(_inline(v), small)]
+                    for k, v in provenance], colWidths=[3 * cm, 22 * cm]),
+             Spacer(1, 6),
+             Paragraph("Each cell: the D4RL-normalised score at the last evaluation, mean ± std "
+                       "over seeds; below it the paper's value and the difference. "
+                       + _inline(context["data_note"]), small), Spacer(1, 6)]
+    header = [table.index.name or "", *table.columns]
+    body = [[Paragraph(_inline(index), small), *(Paragraph(_inline(v), small) for v in row)]
+            for index, row in zip(table.index, table.itertuples(index=False), strict=True)]
+    grid = Table([[Paragraph(f"<b>{_inline(h)}</b>", small) for h in header], *body],
+                 repeatRows=1)
+    grid.setStyle(TableStyle([("GRID", (0, 0), (-1, -1), 0.25, colors.grey),
+                              ("BACKGROUND", (0, 0), (-1, 0), colors.whitesmoke),
+                              ("VALIGN", (0, 0), (-1, -1), "TOP")]))
+    story += [grid, Spacer(1, 8)]
+    if figure is not None:
+        image = Image(str(figure))
+        scale = min(1.0, 24 * cm / image.drawWidth)
+        image.drawWidth, image.drawHeight = image.drawWidth * scale, image.drawHeight * scale
+        story += [image, Paragraph(_inline(context["figure_caption"]), small)]
+    if context["problems"]:
+        story += [Spacer(1, 6), Paragraph("Runs that did not finish", styles["Heading3"])]
+        story += [Paragraph(_inline(line), small) for line in context["problems"]]
+    story += [Spacer(1, 6), Paragraph(_inline(
+        f"Built by `spot report {context['name']} --profile {profile.name}` from the run "
+        f"directories and `reproductions/{context['paper_file']}`."), small)]
+    document.build(story)

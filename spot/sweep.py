@@ -1,0 +1,303 @@
+"""Reproduction specs -> a grid of runs -> an executor.
+
+A spec (``reproductions/<name>.yaml``) declares methods, dataset rows, per-dataset
+hyperparameters, the paper's numbers and profiles (smoke / quick / paper) that set the data
+source, steps and seeds. `expand` turns a spec and a profile into cells, each one run directory
+named by its resolved config (see `spot.runs`); `run_grid` trains the cells that are not
+finished, resuming interrupted ones, and keeps going when one fails.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+import sys
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import yaml
+
+from spot.errors import SpotError
+from spot.runs import RunDir, atomic_write_text, config_hash
+
+REPRODUCTIONS = Path(__file__).resolve().parents[1] / "reproductions"
+SPEC_KEYS = {"name": str, "title": str, "description": str, "methods": list, "datasets": list,
+             "hyperparameters": dict, "paper": dict, "profiles": dict, "figure": str,
+             "regression": dict}
+METHOD_KEYS = {"key": str, "algo": str, "label": str, "config": dict, "paper": str}
+PROFILE_KEYS = {"description": str, "data": str, "size": int, "steps": int, "seeds": list,
+                "eval_every": int, "eval_episodes": int, "log_every": int, "agent": dict}
+PAPER_KEYS = {"file": str, "suffix": str, "seeds": int}
+REGRESSION_KEYS = {"tolerance": float, "expected_file": str}
+PROFILES = ("smoke", "quick", "paper")
+
+
+@dataclass
+class Method:
+    key: str
+    algo: str
+    label: str
+    config: dict = field(default_factory=dict)
+    paper: str | None = None
+
+
+@dataclass
+class Profile:
+    name: str
+    data: str
+    steps: int
+    seeds: list[int]
+    description: str = ""
+    size: int | None = None
+    eval_every: int = 5000
+    eval_episodes: int = 10
+    log_every: int = 1000
+    agent: dict = field(default_factory=dict)
+
+
+@dataclass
+class Spec:
+    name: str
+    title: str
+    methods: list[Method]
+    datasets: list[str]
+    profiles: dict[str, Profile]
+    description: str = ""
+    hyperparameters: dict = field(default_factory=dict)
+    paper: dict = field(default_factory=dict)
+    figure: str | None = None
+    regression: dict = field(default_factory=dict)
+    path: Path | None = None
+
+    def profile(self, name: str) -> Profile:
+        if name not in self.profiles:
+            raise SpotError(f"spec {self.name} has no profile {name!r}; it has: "
+                            f"{', '.join(self.profiles)}")
+        return self.profiles[name]
+
+
+@dataclass
+class Cell:
+    """One run of the grid, or a cell that cannot run (``skipped`` says why)."""
+
+    method: Method
+    dataset: str
+    seed: int
+    source: str | None
+    config: dict | None
+    run_dir: Path | None
+    skipped: str | None = None
+
+    @property
+    def status(self) -> str:
+        if self.skipped:
+            return "skipped"
+        run = RunDir(self.run_dir)
+        if run.result() is not None:
+            return run.result()["status"]
+        if (self.run_dir / "failed.json").is_file():
+            return "failed"
+        return "interrupted" if run.checkpoint_path.is_file() else "pending"
+
+
+def _check(values: dict, allowed: dict, where: str) -> None:
+    for key, value in values.items():
+        if key not in allowed:
+            raise SpotError(f"{where}: unknown key '{key}'; allowed: {', '.join(allowed)}")
+        if not isinstance(value, allowed[key]) or isinstance(value, bool) and allowed[key] is int:
+            raise SpotError(f"{where}: key '{key}' must be a {allowed[key].__name__}, "
+                            f"got {value!r}")
+
+
+def spec_path(name: str) -> Path:
+    path = Path(name)
+    if path.suffix in (".yaml", ".yml") and path.is_file():
+        return path
+    candidate = REPRODUCTIONS / f"{name}.yaml"
+    if not candidate.is_file():
+        known = ", ".join(sorted(p.stem for p in REPRODUCTIONS.glob("*.yaml")))
+        raise SpotError(f"unknown reproduction {name!r}; known: {known}")
+    return candidate
+
+
+def load_spec(name: str) -> Spec:
+    """Read and validate a spec; one line naming the key at fault on a bad one."""
+    path = spec_path(name)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise SpotError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
+    if not isinstance(raw, dict):
+        raise SpotError(f"{path}: a spec is a mapping of keys")
+    _check(raw, SPEC_KEYS, str(path))
+    for key in ("name", "title", "methods", "datasets", "profiles"):
+        if key not in raw:
+            raise SpotError(f"{path}: missing key '{key}'")
+    methods = []
+    for i, method in enumerate(raw["methods"]):
+        where = f"{path}: methods[{i}]"
+        if not isinstance(method, dict):
+            raise SpotError(f"{where} must be a mapping")
+        _check(method, METHOD_KEYS, where)
+        for key in ("key", "algo"):
+            if key not in method:
+                raise SpotError(f"{where}: missing key '{key}'")
+        methods.append(Method(**{"label": method["key"]} | method))
+    profiles = {}
+    for name_, profile in raw["profiles"].items():
+        where = f"{path}: profiles.{name_}"
+        if name_ not in PROFILES:
+            raise SpotError(f"{path}: unknown profile '{name_}'; allowed: {', '.join(PROFILES)}")
+        _check(profile, PROFILE_KEYS, where)
+        for key in ("data", "steps", "seeds"):
+            if key not in profile:
+                raise SpotError(f"{where}: missing key '{key}'")
+        profiles[name_] = Profile(name=name_, **profile)
+    _check(raw.get("paper", {}), PAPER_KEYS, f"{path}: paper")
+    _check(raw.get("regression", {}), REGRESSION_KEYS, f"{path}: regression")
+    for dataset, values in raw.get("hyperparameters", {}).items():
+        if dataset not in raw["datasets"]:
+            raise SpotError(f"{path}: hyperparameters for '{dataset}', not a dataset of the spec")
+        if not isinstance(values, dict):
+            raise SpotError(f"{path}: hyperparameters.{dataset} must be a mapping")
+    spec = Spec(**{k: v for k, v in raw.items() if k not in ("methods", "profiles")},
+                methods=methods, profiles=profiles, path=path)
+    for profile in profiles.values():
+        expand(spec, profile)  # resolving every config checks the methods' keys and values
+    return spec
+
+
+_ROW = re.compile(r"^(halfcheetah|hopper|walker2d|antmaze)-(.+)$")
+
+
+def dataset_source(row: str, profile: Profile) -> tuple[str | None, str | None]:
+    """(dataset id, None) for a spec row under a profile, or (None, why it cannot run)."""
+    match = _ROW.match(row)
+    if not match:
+        raise SpotError(f"dataset row {row!r} is not <env>-<level>")
+    env, level = match.groups()
+    source = profile.data.format(env=env, level=level)
+    if env == "antmaze" and (source.startswith("zoo/") or profile.data.startswith("zoo/")):
+        return None, "not run: no AntMaze data"
+    return source, None
+
+
+def runs_root() -> Path:
+    return Path(os.environ.get("SPOT_RUNS_DIR", "runs"))
+
+
+def run_dir_for(config: dict) -> Path:
+    train = config["train"]
+    slug = re.sub(r"[^A-Za-z0-9.-]+", "_", train["dataset"].split("/")[-1]).strip("_")
+    return runs_root() / f"{train['algo']}-{slug}-s{train['seed']}-{config_hash(config)[:8]}"
+
+
+def expand(spec: Spec, profile: Profile) -> list[Cell]:
+    from spot.agents import algorithm
+    from spot.train import TrainConfig, resolve_config
+
+    cells = []
+    for dataset in spec.datasets:
+        source, skipped = dataset_source(dataset, profile)
+        for method in spec.methods:
+            for seed in profile.seeds:
+                if skipped:
+                    cells.append(Cell(method, dataset, seed, None, None, None, skipped))
+                    continue
+                train = TrainConfig(
+                    algo=method.algo, dataset=source, dataset_size=profile.size,
+                    steps=profile.steps, seed=seed, eval_every=min(profile.eval_every,
+                                                                   profile.steps),
+                    eval_episodes=profile.eval_episodes,
+                    log_every=min(profile.log_every, profile.eval_every, profile.steps))
+                # The row's own defaults (SPOT's lambda for hopper-medium), also when the
+                # profile substitutes other data for it.
+                config_cls = algorithm(method.algo).Config
+                row_defaults = (config_cls.defaults_for(dataset)
+                                if hasattr(config_cls, "defaults_for") else {})
+                # Profile settings apply to the algorithms that have them (behaviour steps).
+                names = {f.name for f in dataclasses.fields(config_cls)}
+                profile_agent = {k: v for k, v in profile.agent.items() if k in names}
+                overrides = (row_defaults | profile_agent | method.config
+                             | spec.hyperparameters.get(dataset, {}))
+                config = resolve_config(train, overrides)
+                cells.append(Cell(method, dataset, seed, source, config, run_dir_for(config)))
+    return cells
+
+
+def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
+    """Train one cell (in this process or a worker); a failure is written, not raised."""
+    import torch
+
+    from spot.train import Trainer
+
+    if threads:
+        torch.set_num_threads(threads)
+    try:
+        return Trainer(config, run_dir, progress=False).fit()
+    except Exception as error:  # noqa: BLE001 - any failure of one run must not stop the grid
+        reason = f"{type(error).__name__}: {error}".splitlines()[0]
+        Path(run_dir).mkdir(parents=True, exist_ok=True)
+        atomic_write_text(Path(run_dir) / "failed.json", json.dumps(
+            {"reason": reason, "traceback": traceback.format_exc()}, indent=2) + "\n")
+        return {"status": "failed", "reason": reason}
+
+
+def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
+             stream=sys.stderr) -> dict[str, int]:
+    """Train every runnable cell that has no result yet; report progress over the grid."""
+    todo = [c for c in cells if c.status in ("pending", "interrupted", "failed")]
+    for cell in todo:
+        (cell.run_dir / "failed.json").unlink(missing_ok=True)
+    total = len([c for c in cells if not c.skipped])
+    counts = {"done": total - len(todo), "running": 0, "failed": 0}
+    started = time.monotonic()
+    finished_here = 0
+
+    def show(last: Cell | None = None, outcome: str = ""):
+        remaining = len(todo) - finished_here
+        rate = (time.monotonic() - started) / finished_here if finished_here else None
+        eta = f"{rate * remaining / 60:.0f} min" if rate is not None else "?"
+        where = f" | {last.method.key} {last.dataset} s{last.seed}: {outcome}" if last else ""
+        print(f"[grid] {counts['done']}/{total} done, {counts['running']} running, "
+              f"{counts['failed']} failed, ETA {eta}{where}", file=stream, flush=True)
+
+    def finish(cell: Cell, result: dict):
+        nonlocal finished_here
+        finished_here += 1
+        counts["running"] -= 1
+        if result["status"] == "failed":
+            counts["failed"] += 1
+            show(cell, f"failed ({result['reason']})")
+        else:
+            counts["done"] += 1
+            score = result.get("normalized_score")
+            show(cell, f"{result['status']}, score {score:.1f}" if score is not None
+                 else result["status"])
+
+    show()
+    if executor == "local" or jobs <= 1:
+        for cell in todo:
+            counts["running"] += 1
+            show(cell, "started")
+            finish(cell, _train_cell(cell.config, str(cell.run_dir), None))
+    elif executor == "process":
+        threads = max(1, (os.cpu_count() or 1) // jobs)
+        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+            pending = {}
+            for cell in todo:
+                pending[pool.submit(_train_cell, cell.config, str(cell.run_dir), threads)] = cell
+                counts["running"] = min(len(pending), jobs)
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    finish(pending.pop(future), future.result())
+                    counts["running"] = min(len(pending), jobs)
+    else:
+        raise SpotError(f"unknown executor {executor!r}; choose local or process")
+    return counts

@@ -1,0 +1,141 @@
+"""Specs, the grid engine and reports: validation, skipping, failures, kill and rerun."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from spot.cli import main
+from spot.errors import SpotError
+from spot.sweep import expand, load_spec
+
+TINY = """
+name: tiny
+title: "Tiny grid"
+description: two methods on random Hopper data, and an AntMaze row with no data
+methods:
+  - {key: td3_bc, algo: td3_bc, label: TD3+BC}
+  - {key: td3_bc_loose, algo: td3_bc, label: "TD3+BC (alpha 10)", config: {alpha: 10.0}}
+datasets: [hopper-random, antmaze-umaze]
+figure: bars
+profiles:
+  smoke:
+    description: tiny
+    data: "zoo/{env}-random"
+    size: 2000
+    steps: 200
+    seeds: [0, 1]
+    eval_every: 100
+    eval_episodes: 2
+"""
+
+
+@pytest.fixture
+def tiny_spec(tmp_path, monkeypatch):
+    monkeypatch.setenv("SPOT_RUNS_DIR", str(tmp_path / "runs"))
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    return path
+
+
+@pytest.mark.parametrize("change, message", [
+    ("title:", "unknown key 'titel'"),
+    ("    steps: 200", "key 'steps' must be a int"),
+    ("config: {alpha: 10.0}", "unknown key 'alhpa'"),
+    ("figure: bars", "unknown key 'figures'"),
+])
+def test_bad_specs_are_refused_with_one_line(tmp_path, change, message):
+    broken = {"title:": TINY.replace("title:", "titel:"),
+              "    steps: 200": TINY.replace("    steps: 200", "    steps: many"),
+              "config: {alpha: 10.0}": TINY.replace("{alpha: 10.0}", "{alhpa: 10.0}"),
+              "figure: bars": TINY.replace("figure: bars", "figures: bars")}[change]
+    path = tmp_path / "bad.yaml"
+    path.write_text(broken)
+    with pytest.raises(SpotError, match=message):
+        load_spec(str(path))
+
+
+def test_expand_skips_antmaze_without_data(tiny_spec):
+    spec = load_spec(str(tiny_spec))
+    cells = expand(spec, spec.profile("smoke"))
+    assert len(cells) == 8
+    skipped = [c for c in cells if c.skipped]
+    assert len(skipped) == 4 and {c.skipped for c in skipped} == {"not run: no AntMaze data"}
+    runnable = [c for c in cells if not c.skipped]
+    assert len({c.run_dir for c in runnable}) == 4
+    assert {c.config["agent"]["alpha"] for c in runnable} == {2.5, 10.0}
+
+
+def test_table7_spec_expands_every_profile():
+    spec = load_spec("table7")
+    for profile in ("smoke", "quick", "paper"):
+        cells = expand(spec, spec.profile(profile))
+        assert len(cells) == 15 * 5 * len(spec.profile(profile).seeds)
+    smoke = [c for c in expand(spec, spec.profile("smoke")) if not c.skipped]
+    lams = {(c.dataset, c.config["agent"]["lam"]) for c in smoke if c.method.key == "spot"}
+    assert ("halfcheetah-medium-expert", 1.0) in lams and ("hopper-medium", 0.1) in lams
+
+
+def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
+    assert main(["reproduce", str(tiny_spec), "--profile", "smoke"]) == 0
+    out = tiny_spec.parent / "reports" / "tiny" / "smoke"
+    markdown = (out / "report.md").read_text()
+    for expected in ("Tiny grid", "`smoke`", "0, 1", "zoo (gymnasium v5, D4RL recipe)",
+                     "not run: no AntMaze data", "4 finished", "± ", "commit"):
+        assert expected in markdown, expected
+    assert (out / "figure.png").stat().st_size > 1000
+    assert (out / "report.pdf").read_bytes().startswith(b"%PDF")
+    # Reports are pure: rebuilding from the run directories gives the same Markdown.
+    assert main(["report", str(tiny_spec), "--profile", "smoke"]) == 0
+    assert (out / "report.md").read_text() == markdown
+
+
+def test_failed_run_is_reported_and_the_grid_goes_on(tiny_spec, monkeypatch):
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cells = expand(spec, spec.profile("smoke"))
+    real = sweep._train_cell
+
+    def flaky(config, run_dir, threads):
+        if config["agent"]["alpha"] == 10.0 and config["train"]["seed"] == 1:
+            raise_in = config | {"train": config["train"] | {"dataset": "zoo/nowhere-random"}}
+            return real(raise_in, run_dir, threads)
+        return real(config, run_dir, threads)
+
+    monkeypatch.setattr(sweep, "_train_cell", flaky)
+    counts = sweep.run_grid(cells)
+    assert counts == {"done": 3, "running": 0, "failed": 1}
+    from spot.report import build_report
+
+    markdown = (build_report(spec, "smoke") / "report.md").read_text()
+    assert "failed (SpotError: train config" in markdown or "unknown zoo dataset" in markdown
+    assert "(1/2 seeds)" in markdown
+
+
+def test_killing_the_engine_loses_nothing_and_recomputes_nothing(tiny_spec):
+    command = [sys.executable, "-m", "spot.cli", "reproduce", str(tiny_spec), "--profile",
+               "smoke"]
+    env = os.environ | {"SPOT_RUNS_DIR": str(tiny_spec.parent / "runs")}
+    process = subprocess.Popen(command, cwd=tiny_spec.parent, env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    runs = tiny_spec.parent / "runs"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and len(list(runs.glob("*/result.json"))) < 1:
+        time.sleep(0.1)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    finished = {p: p.stat().st_mtime_ns for p in runs.glob("*/result.json")}
+    assert 1 <= len(finished) < 4
+    subprocess.run(command, cwd=tiny_spec.parent, env=env, check=True, capture_output=True)
+    assert len(list(runs.glob("*/result.json"))) == 4
+    for path, mtime in finished.items():
+        assert path.stat().st_mtime_ns == mtime, f"{path} was recomputed"
+    assert all(json.loads(p.read_text())["status"] == "finished"
+               for p in runs.glob("*/result.json"))
