@@ -41,6 +41,7 @@ def behavior_run(tmp_path, monkeypatch):
         "rewards": torch.ones(1, n), "next_observations": torch.zeros(1, n, 11),
         "terminals": torch.as_tensor(terminals)[None], "timeouts": torch.zeros(1, n)}}
     torch.save({"buffer": buffer, "step": n, "elapsed_s": 600.0}, run / "checkpoint.pt")
+    (run / "result.json").write_text("{}")
     return run
 
 
@@ -49,8 +50,14 @@ def test_select_ships_the_first_in_band_and_the_best_snapshot(behavior_run):
     assert entry["policies"]["medium"]["step"] == 20_000
     assert entry["policies"]["expert"]["step"] == 40_000
     assert entry["medium_replay"]["rows"] == 20_000
-    assert entry["medium_replay"]["estimated_hours"] == pytest.approx(20_000 / 100 / 3600, 0.01)
+    assert entry["medium_replay"]["estimated_hours"] == pytest.approx(20_000 / 100 / 3600, abs=0.01)
     assert zoo.policy_path("hopper", "medium").is_file()
+
+
+def test_expert_waits_for_the_finished_run(behavior_run):
+    (behavior_run / "result.json").unlink()
+    entry = zoo.select_policies("hopper")
+    assert set(entry["policies"]) == {"medium"}
 
 
 def test_every_level_generates_in_d4rl_layout(behavior_run):

@@ -252,8 +252,8 @@ def select_policies(family: str) -> dict:
     """Pick the medium and expert snapshots of ``family``'s SAC run and ship them.
 
     medium: the first snapshot whose stochastic return (5 episodes) lies in the D4RL medium
-    band; expert: the snapshot with the best stochastic return. Copies both into
-    ``reproductions/zoo/policies`` and records them in the manifest.
+    band; expert, once the run has finished: the snapshot with the best stochastic return.
+    Copies them into ``reproductions/zoo/policies`` and records them in the manifest.
     """
     rows = _behavior_metrics(family)
     low, high = MEDIUM_BAND[family]
@@ -261,7 +261,7 @@ def select_policies(family: str) -> dict:
     medium = next((r for r in rows if low <= float(r["eval_stochastic_return"]) <= high), None)
     if medium is not None:
         chosen["medium"] = medium
-    if rows:
+    if rows and (behavior_run_dir(family) / "result.json").is_file():
         chosen["expert"] = max(rows, key=lambda r: float(r["eval_stochastic_return"]))
     manifest = read_manifest()
     entry = manifest["envs"].setdefault(family, {})
