@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from spot.agents import Batch, register
+from spot.agents import Batch, CheckpointedAgent, register
 from spot.nets import Critics, DeterministicActor, soft_update
+from spot.td3 import critic_update, smoothed_target_actions
 
 
 @dataclass
@@ -37,8 +38,10 @@ class TD3BCConfig:
 
 
 @register("td3_bc")
-class TD3BC:
+class TD3BC(CheckpointedAgent):
     Config = TD3BCConfig
+    STATE = ("actor", "critic", "actor_target", "critic_target", "actor_optimizer",
+             "critic_optimizer")
 
     def __init__(self, config: TD3BCConfig, obs_dim: int, act_dim: int, max_action: float,
                  members: int = 1, device: str | torch.device = "cpu"):
@@ -54,20 +57,11 @@ class TD3BC:
 
     def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
         c = self.config
-        with torch.no_grad():
-            noise = (torch.randn_like(batch.actions) * c.policy_noise * self.max_action).clamp(
-                -c.noise_clip * self.max_action, c.noise_clip * self.max_action)
-            next_actions = (self.actor_target(batch.next_observations) + noise).clamp(
-                -self.max_action, self.max_action)
-            target_q = self.critic_target(batch.next_observations, next_actions).min(dim=1).values
-            target = batch.rewards + c.discount * batch.not_dones * target_q
-
-        q = self.critic(batch.observations, batch.actions)  # (members, 2, B)
-        critic_loss = (q - target.unsqueeze(1)).pow(2).mean(dim=2).sum(dim=1)  # (members,)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.sum().backward()
-        self.critic_optimizer.step()
-        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q[:, 0].detach().mean(dim=1)}
+        next_actions = smoothed_target_actions(self.actor_target, batch.next_observations,
+                                               batch.actions, c.policy_noise, c.noise_clip,
+                                               self.max_action)
+        metrics = critic_update(self.critic, self.critic_target, self.critic_optimizer, batch,
+                                next_actions, c.discount)
 
         if (step + 1) % c.policy_freq == 0:
             pi = self.actor(batch.observations)
@@ -92,15 +86,3 @@ class TD3BC:
         action = self.actor(observations)
         noise = torch.randn_like(action) * self.config.exploration_noise * self.max_action
         return (action + noise).clamp(-self.max_action, self.max_action)
-
-    def policy_state_dict(self) -> dict:
-        return self.actor.state_dict()
-
-    def state_dict(self) -> dict:
-        return {name: getattr(self, name).state_dict() for name in (
-            "actor", "critic", "actor_target", "critic_target",
-            "actor_optimizer", "critic_optimizer")}
-
-    def load_state_dict(self, state: dict) -> None:
-        for name, value in state.items():
-            getattr(self, name).load_state_dict(value)

@@ -37,10 +37,11 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from spot.agents import Batch, register
+from spot.agents import Batch, CheckpointedAgent, register
 from spot.behavior import BehaviorConfig, fit_behavior, make_behavior_model
 from spot.nets import Critics, DeterministicActor, soft_update
 from spot.sac import TanhGaussianActor
+from spot.td3 import critic_update, smoothed_target_actions
 
 VARIANTS = ("spot", "gaussian", "no_qnorm", "stochastic", "stochastic_entropy")
 BEST_LAMBDA_CSV = Path(__file__).resolve().parents[1] / "reproductions" / "paper" / \
@@ -117,8 +118,11 @@ def _init_head(module: nn.Module, bound: float | None) -> None:
 
 
 @register("spot")
-class SPOT:
+class SPOT(CheckpointedAgent):
     Config = SPOTConfig
+    STATE = ("actor", "critic", "actor_target", "critic_target", "actor_optimizer",
+             "critic_optimizer", "alpha_optimizer", "behavior")
+    TENSORS = ("log_alpha",)
 
     def __init__(self, config: SPOTConfig, obs_dim: int, act_dim: int, max_action: float,
                  members: int = 1, device: str | torch.device = "cpu"):
@@ -179,15 +183,8 @@ class SPOT:
     # ---- updates ---------------------------------------------------------------------------
 
     def _critic_step(self, batch: Batch, next_actions: Tensor) -> dict[str, Tensor]:
-        with torch.no_grad():
-            next_q = self.critic_target(batch.next_observations, next_actions).min(dim=1).values
-            target = batch.rewards + self.config.discount * batch.not_dones * next_q
-        q = self.critic(batch.observations, batch.actions)
-        critic_loss = (q - target.unsqueeze(1)).pow(2).mean(dim=2).sum(dim=1)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.sum().backward()
-        self.critic_optimizer.step()
-        return {"critic_loss": critic_loss.detach(), "q_mean": q[:, 0].detach().mean(dim=1)}
+        return critic_update(self.critic, self.critic_target, self.critic_optimizer, batch,
+                             next_actions, self.config.discount)
 
     def actor_loss(self, q: Tensor, neg_log_density: Tensor, lam: float) -> Tensor:
         """Per member (K,): -mean Q / mean|Q| (detached; off for ``no_qnorm``) + lam * mean n."""
@@ -200,11 +197,9 @@ class SPOT:
         if self.config.stochastic:
             return self._update_stochastic(batch, step)
         c = self.config
-        with torch.no_grad():
-            noise = (torch.randn_like(batch.actions) * c.policy_noise * self.max_action).clamp(
-                -c.noise_clip * self.max_action, c.noise_clip * self.max_action)
-            next_actions = (self.actor_target(batch.next_observations) + noise).clamp(
-                -self.max_action, self.max_action)
+        next_actions = smoothed_target_actions(self.actor_target, batch.next_observations,
+                                               batch.actions, c.policy_noise, c.noise_clip,
+                                               self.max_action)
         metrics = self._critic_step(batch, next_actions)
         if (step + 1) % c.policy_freq == 0:
             pi = self.actor(batch.observations)
@@ -265,20 +260,3 @@ class SPOT:
         noise = torch.randn(*observations.shape[:-1], self.act_dim, device=observations.device)
         return (self.act(observations) + self.config.exploration_noise * self.max_action
                 * noise).clamp(-self.max_action, self.max_action)
-
-    def policy_state_dict(self) -> dict:
-        return self.actor.state_dict()
-
-    def state_dict(self) -> dict:
-        state = {name: getattr(self, name).state_dict() for name in (
-            "actor", "critic", "actor_target", "critic_target", "actor_optimizer",
-            "critic_optimizer", "alpha_optimizer", "behavior")}
-        return state | {"log_alpha": self.log_alpha.detach().clone()}
-
-    def load_state_dict(self, state: dict) -> None:
-        with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
-        for name, value in state.items():
-            if name != "log_alpha":
-                getattr(self, name).load_state_dict(value)
-

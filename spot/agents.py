@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib
 from typing import NamedTuple
 
+import torch
 from torch import Tensor
 
 from spot.errors import SpotError
@@ -37,6 +38,28 @@ class Batch(NamedTuple):
     rewards: Tensor
     next_observations: Tensor
     not_dones: Tensor
+
+
+class CheckpointedAgent:
+    """``state_dict``/``load_state_dict`` over the modules and optimisers named in ``STATE``
+    and the plain tensors named in ``TENSORS``; ``policy_state_dict`` is the actor's."""
+
+    STATE: tuple[str, ...] = ()
+    TENSORS: tuple[str, ...] = ()
+
+    def state_dict(self) -> dict:
+        return ({name: getattr(self, name).state_dict() for name in self.STATE}
+                | {name: getattr(self, name).detach().clone() for name in self.TENSORS})
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in self.STATE:
+            getattr(self, name).load_state_dict(state[name])
+        with torch.no_grad():
+            for name in self.TENSORS:
+                getattr(self, name).copy_(state[name])
+
+    def policy_state_dict(self) -> dict:
+        return self.actor.state_dict()
 
 
 def register(name: str):

@@ -20,8 +20,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from spot.agents import Batch, register
+from spot.agents import Batch, CheckpointedAgent, register
 from spot.nets import Critics, MemberMLP, soft_update
+from spot.td3 import critic_update
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
@@ -70,8 +71,11 @@ class SACConfig:
 
 
 @register("sac")
-class SAC:
+class SAC(CheckpointedAgent):
     Config = SACConfig
+    STATE = ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
+             "alpha_optimizer")
+    TENSORS = ("log_alpha",)
 
     def __init__(self, config: SACConfig, obs_dim: int, act_dim: int, max_action: float,
                  members: int = 1, device: str | torch.device = "cpu"):
@@ -93,14 +97,8 @@ class SAC:
         alpha = self.log_alpha.detach().exp().unsqueeze(1)  # (members, 1)
         with torch.no_grad():
             next_actions, next_log_prob = self.actor.sample(batch.next_observations)
-            next_q = self.critic_target(batch.next_observations, next_actions).min(dim=1).values
-            target = batch.rewards + c.discount * batch.not_dones * (
-                next_q - alpha * next_log_prob)
-        q = self.critic(batch.observations, batch.actions)
-        critic_loss = (q - target.unsqueeze(1)).pow(2).mean(dim=2).sum(dim=1)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.sum().backward()
-        self.critic_optimizer.step()
+        metrics = critic_update(self.critic, self.critic_target, self.critic_optimizer, batch,
+                                next_actions, c.discount, -alpha * next_log_prob)
 
         actions, log_prob = self.actor.sample(batch.observations)
         q_pi = self.critic(batch.observations, actions).min(dim=1).values
@@ -114,9 +112,8 @@ class SAC:
         alpha_loss.sum().backward()
         self.alpha_optimizer.step()
         soft_update(self.critic_target, self.critic, c.tau)
-        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(),
-                "q_mean": q[:, 0].detach().mean(dim=1), "alpha": alpha[:, 0],
-                "entropy": -log_prob.detach().mean(dim=1)}
+        return metrics | {"actor_loss": actor_loss.detach(), "alpha": alpha[:, 0],
+                          "entropy": -log_prob.detach().mean(dim=1)}
 
     @torch.no_grad()
     def act(self, observations: Tensor) -> Tensor:
@@ -125,19 +122,3 @@ class SAC:
     @torch.no_grad()
     def explore(self, observations: Tensor) -> Tensor:
         return self.actor.sample(observations)[0]
-
-    def policy_state_dict(self) -> dict:
-        return self.actor.state_dict()
-
-    def state_dict(self) -> dict:
-        state = {name: getattr(self, name).state_dict() for name in (
-            "actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
-            "alpha_optimizer")}
-        return state | {"log_alpha": self.log_alpha.detach().clone()}
-
-    def load_state_dict(self, state: dict) -> None:
-        with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
-        for name, value in state.items():
-            if name != "log_alpha":
-                getattr(self, name).load_state_dict(value)
