@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from spot.agents import Batch, CheckpointedAgent, register
-from spot.nets import Critics, DeterministicActor, soft_update
+from spot.nets import Critics, DeterministicActor, adam, compile_calls, soft_update
 from spot.td3 import critic_update, smoothed_target_actions
 
 
@@ -35,6 +35,7 @@ class TD3BCConfig:
     batch_size: int = 256
     normalize_states: bool = True
     exploration_noise: float = 0.1  # online fine-tuning: N(0, (0.1 max_action)^2)
+    compile: bool = False  # torch.compile the networks (opt-in; see the README's performance)
 
 
 @register("td3_bc")
@@ -52,8 +53,11 @@ class TD3BC(CheckpointedAgent):
         self.critic = Critics(members, obs_dim, act_dim, 2, config.hidden).to(device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        self.actor_optimizer = adam(self.actor.parameters(), lr=config.actor_lr)
+        self.critic_optimizer = adam(self.critic.parameters(), lr=config.critic_lr)
+        if config.compile:
+            compile_calls(self, "actor", "actor_target", "critic", "critic_target")
+            compile_calls(self.critic, "q1")
 
     def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
         c = self.config
@@ -65,7 +69,7 @@ class TD3BC(CheckpointedAgent):
 
         if (step + 1) % c.policy_freq == 0:
             pi = self.actor(batch.observations)
-            q_pi = self.critic(batch.observations, pi)[:, 0]  # Q1, (members, B)
+            q_pi = self.critic.q1(batch.observations, pi)  # Q1, (members, B)
             lam = c.alpha / q_pi.abs().mean(dim=1).detach()
             bc = (pi - batch.actions).pow(2).mean(dim=(1, 2))
             actor_loss = -lam * q_pi.mean(dim=1) + bc

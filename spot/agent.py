@@ -39,7 +39,7 @@ from torch import Tensor, nn
 
 from spot.agents import Batch, CheckpointedAgent, register
 from spot.behavior import BehaviorConfig, fit_behavior, make_behavior_model
-from spot.nets import Critics, DeterministicActor, soft_update
+from spot.nets import Critics, DeterministicActor, adam, compile_calls, soft_update
 from spot.sac import TanhGaussianActor
 from spot.td3 import critic_update, smoothed_target_actions
 
@@ -78,6 +78,7 @@ class SPOTConfig:
     behavior_lr: float = 1e-3
     behavior_batch_size: int = 256
     beta: float = 0.5
+    compile: bool = False  # torch.compile the networks (opt-in; see the README's performance)
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -143,14 +144,19 @@ class SPOT(CheckpointedAgent):
         # The target actor stays in train mode: dropout is active in the TD target (authors' code).
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
+        self.actor_optimizer = adam(self.actor.parameters(), lr=c.actor_lr)
+        self.critic_optimizer = adam(self.critic.parameters(), lr=c.critic_lr)
         self.log_alpha = torch.zeros(members, device=device, requires_grad=True)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=c.alpha_lr)
+        self.alpha_optimizer = adam([self.log_alpha], lr=c.alpha_lr)
         self.target_entropy = -float(act_dim)
         self.behavior = make_behavior_model(members, obs_dim, act_dim, max_action,
                                             c.behavior).to(device)
         self.behavior.requires_grad_(False)
+        if c.compile:
+            compile_calls(self, "actor", "actor_target", "critic", "critic_target")
+            compile_calls(self.critic, "q1")
+            compile_calls(self.behavior, *(("neg_log_density",) if c.behavior_model == "gaussian"
+                                           else ("elbo_neg_log_density", "iwae_neg_log_density")))
 
     # ---- behaviour model -------------------------------------------------------------------
 
@@ -203,7 +209,7 @@ class SPOT(CheckpointedAgent):
         metrics = self._critic_step(batch, next_actions)
         if (step + 1) % c.policy_freq == 0:
             pi = self.actor(batch.observations)
-            q = self.critic(batch.observations, pi)[:, 0]
+            q = self.critic.q1(batch.observations, pi)
             penalty = self.neg_log_density(batch.observations, pi)
             loss = self.actor_loss(q, penalty, self.lam_at(step))
             self.actor_optimizer.zero_grad(set_to_none=True)
@@ -220,7 +226,7 @@ class SPOT(CheckpointedAgent):
             next_actions, _ = self.actor.sample(batch.next_observations)
         metrics = self._critic_step(batch, next_actions)  # no entropy in the backup
         actions, log_prob = self.actor.sample(batch.observations)
-        q = self.critic(batch.observations, actions)[:, 0]
+        q = self.critic.q1(batch.observations, actions)
         penalty = self.neg_log_density(batch.observations, actions)
         loss = self.actor_loss(q, penalty, self.lam_at(step))
         if c.variant == "stochastic_entropy":

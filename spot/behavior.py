@@ -27,7 +27,7 @@ import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from spot.nets import MemberLinear, MemberMLP
+from spot.nets import MemberLinear, MemberMLP, adam
 from spot.runs import atomic_torch_save, atomic_write_text, config_hash
 
 LOG_2PI = math.log(2 * math.pi)
@@ -182,7 +182,7 @@ def fit_behavior(model: nn.Module, observations: Tensor, actions: Tensor,
         model.load_state_dict(torch.load(final, map_location=device, weights_only=True))
         return model.requires_grad_(False).eval()
     generator = torch.Generator(device=device).manual_seed(seed)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    optimizer = adam(model.parameters(), lr=config.lr)
     step = 0
     if partial.is_file():
         state = torch.load(partial, map_location=device, weights_only=False)

@@ -219,6 +219,49 @@ def cmd_datasets_train_behavior(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_train_step(args: argparse.Namespace) -> int:
+    from spot import bench
+
+    _set_threads(args.threads)
+    result = bench.train_step(args.algo, args.env, args.members, args.steps, args.warmup,
+                              args.device, args.precision, args.compile)
+    print(json.dumps(result) if args.json else _bench_line(result, "it_per_s", "steps/s"))
+    return 0
+
+
+def cmd_bench_inference(args: argparse.Namespace) -> int:
+    from spot import bench
+
+    _set_threads(args.threads)
+    result = bench.inference(args.algo, args.env, args.calls, device=args.device)
+    print(json.dumps(result) if args.json else _bench_line(result, "us_per_action", "us/action")
+          + f", one {result['trajectory_steps']}-step trajectory {result['trajectory_s']:.3f} s")
+    return 0
+
+
+def cmd_bench_compare(args: argparse.Namespace) -> int:
+    from spot import bench
+
+    _set_threads(args.threads)
+    rows = bench.compare_with_reference(args.reference, args.algos, args.env, args.steps,
+                                        args.rounds, args.threads, args.precision, args.compile)
+    print(json.dumps(rows, indent=2) if args.json else "\n".join(
+        f"{row['algo']:>7} ({row['precision']}): suite {row['suite_it_per_s']:.1f} steps/s, "
+        f"reference {row['reference_it_per_s']:.1f}, ratio {row['ratio']:.2f}x" for row in rows))
+    return 0
+
+
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+def _bench_line(result: dict, key: str, unit: str) -> str:
+    return f"{result['algo']} on {result['env']} ({result['device']}): {result[key]} {unit}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="spot", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -280,6 +323,41 @@ def build_parser() -> argparse.ArgumentParser:
     regression.add_argument("--update", action="store_true",
                             help="write the scores as the new expected ones")
     regression.set_defaults(func=cmd_check_regression)
+
+    bench = commands.add_parser("bench", help="benchmarks of training and inference speed")
+    bench_commands = bench.add_subparsers(dest="bench_command", required=True)
+    step = bench_commands.add_parser("train-step", help="gradient steps per second")
+    step.add_argument("--algo", required=True, help="an algorithm, or vae (behaviour model)")
+    step.add_argument("--env", default="halfcheetah", help="shapes of this environment")
+    step.add_argument("--members", type=int, default=1)
+    step.add_argument("--steps", type=int, default=1000)
+    step.add_argument("--warmup", type=int, default=50)
+    step.add_argument("--device", default="cpu")
+    step.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
+    step.add_argument("--compile", action="store_true", help="torch.compile the networks")
+    step.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    step.add_argument("--json", action="store_true", help="print one JSON object")
+    step.set_defaults(func=cmd_bench_train_step)
+    infer = bench_commands.add_parser("inference", help="action latency and one trajectory")
+    infer.add_argument("--algo", required=True)
+    infer.add_argument("--env", default="halfcheetah")
+    infer.add_argument("--calls", type=int, default=2000)
+    infer.add_argument("--device", default="cpu")
+    infer.add_argument("--threads", type=int)
+    infer.add_argument("--json", action="store_true")
+    infer.set_defaults(func=cmd_bench_inference)
+    compare = bench_commands.add_parser(
+        "compare", help="train-step rates as ratios against a reference_step.py, alternating")
+    compare.add_argument("--reference", required=True, help="path to reference_step.py")
+    compare.add_argument("--algos", nargs="+", default=["spot", "td3_bc", "vae"])
+    compare.add_argument("--env", default="halfcheetah")
+    compare.add_argument("--steps", type=int, default=500)
+    compare.add_argument("--rounds", type=int, default=3)
+    compare.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
+    compare.add_argument("--compile", action="store_true")
+    compare.add_argument("--threads", type=int)
+    compare.add_argument("--json", action="store_true")
+    compare.set_defaults(func=cmd_bench_compare)
 
     datasets = commands.add_parser("datasets", help="inspect and generate datasets")
     datasets_commands = datasets.add_subparsers(dest="datasets_command", required=True)

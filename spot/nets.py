@@ -30,6 +30,29 @@ class MemberLinear(nn.Module):
         return torch.baddbmm(self.bias, x, self.weight)
 
 
+class Dropout(nn.Module):
+    """Inverted dropout with a cheaper mask: each 64-bit draw of torch's generator gives four
+    16-bit uniforms, so a mask costs a quarter of the draws of ``nn.Dropout`` (whose per-element
+    draws take a tenth of a SPOT step on the CPU). The drop probability is quantised to
+    round(65536 p) / 65536 (0.1 -> 0.1000061) and the kept units are scaled by the inverse of
+    the quantised keep probability, so the expectation is exact."""
+
+    def __init__(self, p: float):
+        super().__init__()
+        if not 0.0 <= p < 1.0:
+            raise ValueError(f"dropout probability must be in [0, 1), got {p}")
+        self.threshold = round(p * 65536) - 32768  # int16 draws below it are dropped
+        self.scale = 65536 / (65536 - round(p * 65536))
+
+    def forward(self, x: Tensor) -> Tensor:
+        if not self.training or self.threshold == -32768:
+            return x
+        words = -(-x.numel() // 4)
+        bits = torch.empty(words, dtype=torch.int64, device=x.device).random_(-2**63, 2**63 - 1)
+        keep = bits.view(torch.int16)[:x.numel()].view(x.shape) >= self.threshold
+        return x * (keep * self.scale).to(x.dtype)
+
+
 class MemberMLP(nn.Module):
     """ReLU MLP over the member axis: (K, B, in) -> (K, B, out).
 
@@ -45,7 +68,7 @@ class MemberMLP(nn.Module):
         for size in hidden:
             layers += [MemberLinear(members, width, size), nn.ReLU()]
             if dropout > 0:
-                layers.append(nn.Dropout(dropout))
+                layers.append(Dropout(dropout))
             width = size
         layers.append(MemberLinear(members, width, out_features))
         if output_activation is not None:
@@ -88,6 +111,39 @@ class Critics(nn.Module):
         x = x.unsqueeze(1).expand(members, self.n, batch, x.shape[-1])
         q = self.net(x.reshape(members * self.n, batch, -1))
         return q.view(members, self.n, batch)
+
+    def q1(self, obs: Tensor, action: Tensor) -> Tensor:
+        """The first Q-function of every member alone, (K, B): the actor's objective needs no
+        other, so its forward and backward run on a 1/n slice of the weights."""
+        x = torch.cat([obs, action], dim=-1)
+        for layer in self.net.net:
+            if isinstance(layer, MemberLinear):
+                x = torch.baddbmm(layer.bias[::self.n], x, layer.weight[::self.n])
+            else:
+                x = layer(x)
+        return x.squeeze(-1)
+
+
+def compile_calls(owner: object, *names: str) -> None:
+    """Replace ``owner.<name>`` by its ``torch.compile``d version: a module's ``forward`` (in
+    place, so state-dict keys do not change) or a bound method. Used behind agents' ``compile``
+    flag; randomness inside keeps eager's generator (``fallback_random``) so a compiled run
+    draws the same numbers as an eager one."""
+    import torch._inductor.config as inductor_config
+
+    inductor_config.fallback_random = True
+    for name in names:
+        target = getattr(owner, name)
+        if isinstance(target, nn.Module):
+            target.compile()
+        else:
+            setattr(owner, name, torch.compile(target))
+
+
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Adam as one fused kernel over all tensors (CPU and CUDA), instead of torch's default
+    per-tensor loop on the CPU; the same update rule up to floating-point rounding."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
 
 
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
