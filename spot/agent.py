@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import hashlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -165,7 +166,10 @@ class SPOT(CheckpointedAgent):
         c = self.config
         observations = torch.as_tensor(normalizer(dataset.observations), device=self.device)
         actions = torch.as_tensor(dataset.actions, device=self.device)
+        digest = hashlib.sha256(dataset.observations.tobytes())
+        digest.update(dataset.actions.tobytes())
         key = {"dataset": dataset.name, "rows": len(dataset), "view": dataset.view,
+               "content": digest.hexdigest()[:16],
                "normalize_states": c.normalize_states, "behavior": asdict(c.behavior),
                "seeds": seeds, "device": self.device.type}
         self.behavior.requires_grad_(True)

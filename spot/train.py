@@ -163,9 +163,11 @@ class Trainer:
             return finished
         t = self.train
         device = torch.device(t.device)
-        _seed_everything(t.seed)
         dataset = (data.load(t.dataset, view=t.view, size=t.dataset_size, progress=self.progress)
                    if t.dataset else None)
+        # Seeded after loading: generating a zoo dataset on first use draws from the global
+        # generators (the snapshot policy's construction), and a cached load does not.
+        _seed_everything(t.seed)
         family = dataset.family if dataset else t.env
         info = env_info(family)
         obs_dim, act_dim = info.obs_dim, info.act_dim

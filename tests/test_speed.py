@@ -3,6 +3,7 @@ dropout keeps dropout's statistics, the actor's Q1-only path equals the full cri
 head, and the compiled path computes the same losses as the eager one."""
 from __future__ import annotations
 
+import json
 from functools import partial
 
 import numpy as np
@@ -107,3 +108,30 @@ def test_compiled_and_eager_losses_agree():
         assert a.keys() == b.keys()
         for key in a:
             torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["td3_bc", "spot", "vae"])
+def test_bench_train_step_prints_one_json_object(algo, capsys):
+    from spot.cli import main
+
+    assert main(["bench", "train-step", "--algo", algo, "--env", "hopper", "--members", "2",
+                 "--steps", "3", "--warmup", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["algo"] == algo and result["members"] == 2 and result["it_per_s"] > 0
+
+
+def test_bench_inference_times_actions_and_a_trajectory(capsys):
+    from spot.cli import main
+
+    assert main(["bench", "inference", "--algo", "td3_bc", "--env", "hopper", "--calls", "20",
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["us_per_action"] > 0 and 1 <= result["trajectory_steps"] <= 1000
+
+
+def test_bench_rejects_unknown_precision():
+    from spot.bench import make_step
+    from spot.errors import SpotError
+
+    with pytest.raises(SpotError, match="precision"):
+        make_step("td3_bc", precision="fp8")

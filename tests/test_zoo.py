@@ -95,3 +95,14 @@ def test_verify_catches_a_changed_file(behavior_run, monkeypatch):
         handle["rewards"][0] += 1.0
     problems = zoo.verify()
     assert any("checksum" in p for p in problems) and any("return_mean" in p for p in problems)
+
+
+def test_generating_on_first_use_leaves_the_callers_random_state_alone(behavior_run):
+    """A run must start the same whether its dataset was cached or generated on first use."""
+    zoo.select_policies("hopper")
+    torch.manual_seed(3)
+    expected = torch.rand(4)
+    torch.manual_seed(3)
+    zoo.generate("zoo/hopper-medium", size=300, progress=False)
+    assert torch.equal(torch.rand(4), expected)
+

@@ -165,19 +165,26 @@ def rollout(env: gym.Env, policy: Policy, size: int, seed: int,
 
 class SnapshotPolicy:
     """A SAC policy snapshot acting stochastically, its noise drawn from numpy's generator so a
-    collection is a pure function of (snapshot, seed)."""
+    collection is a pure function of (snapshot, seed).
+
+    The network runs in float64 and its action is rounded to float32: float32 matrix kernels
+    round differently on different CPUs (AVX2, AVX-512, ...), and in a chaotic simulator one
+    different last bit changes every later step, whereas float64's differences practically
+    never survive the rounding. That is what lets another machine regenerate a file bit for bit.
+    """
 
     def __init__(self, path: Path, family: str):
         from spot.sac import SACConfig, TanhGaussianActor
 
         self.info = env_info(family)
-        self.actor = TanhGaussianActor(1, self.info.obs_dim, self.info.act_dim,
-                                       self.info.max_action, SACConfig().hidden)
+        with torch.random.fork_rng(devices=[]):  # initialisation must not move the caller's RNG
+            self.actor = TanhGaussianActor(1, self.info.obs_dim, self.info.act_dim,
+                                           self.info.max_action, SACConfig().hidden)
         self.actor.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
-        self.actor.eval()
+        self.actor.double().eval()
 
     def __call__(self, observation: np.ndarray, rng: np.random.Generator):
-        obs = torch.as_tensor(observation[None, None], dtype=torch.float32)
+        obs = torch.as_tensor(observation[None, None], dtype=torch.float64)
         with torch.no_grad():
             mean, log_std = (x[0, 0].double().numpy() for x in self.actor(obs))
         noise = rng.standard_normal(mean.shape)
@@ -189,11 +196,13 @@ class SnapshotPolicy:
 
     def batch_mode(self, observations: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return self.actor.mode(torch.as_tensor(observations)).numpy()
+            obs = torch.as_tensor(observations, dtype=torch.float64)
+            return self.actor.mode(obs).float().numpy()
 
     def batch_sample(self, observations: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return self.actor.sample(torch.as_tensor(observations))[0].numpy()
+            obs = torch.as_tensor(observations, dtype=torch.float64)
+            return self.actor.sample(obs)[0].float().numpy()
 
 
 def content_checksum(path: Path) -> str:
