@@ -1,8 +1,13 @@
 # CI regression check on scores: SPOT and TD3+BC on small zoo data with fixed seeds. The
 # expected scores are committed in regression_expected.json and the band (normalised points,
-# either side) below; `spot check-regression` reruns the grid in a fresh directory and fails
-# when a score leaves its band. On one machine the runs are bit-for-bit repeatable; the band
-# absorbs the drift that another CPU's floating-point kernels cause over 2000 steps.
+# either side) below; `spot check-regression` reruns the grid in a fresh directory, on one
+# thread, and fails when a score leaves its band. On one machine the runs are bit-for-bit
+# repeatable. Another CPU's floating-point kernels (or another thread count) change a
+# 2000-step run's 5-episode score: measured here, 2 threads against 1 moved TD3+BC by 0.8 and
+# 5.1 points. The band of 12 absorbs that and still fails a TD3+BC that stops learning (it
+# scores 64-71; a policy that falls at once scores about 3, like SPOT's cells). SPOT after 2000 steps with a 500-step VAE still falls
+# (about 3), so its cells only catch crashes and divergence; a stronger SPOT cell costs more
+# CI time than this check has.
 # Regenerate the scores with `spot check-regression --update` after a deliberate change, and
 # say why in the commit.
 name: regression
@@ -26,5 +31,5 @@ profiles:
     eval_episodes: 5
     agent: {behavior_steps: 500}
 regression:
-  tolerance: 5.0
+  tolerance: 12.0
   expected_file: regression_expected.json

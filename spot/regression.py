@@ -1,7 +1,9 @@
 """`spot check-regression`: rerun a small fixed-seed grid and compare scores with committed ones.
 
 The grid trains in a fresh temporary runs directory every time, so a finished run left over
-from older code can never make the check pass.
+from older code can never make the check pass. It trains on one thread: the float sums of a
+multi-threaded matrix multiply depend on the thread count, and the scores should not depend on
+the machine's core count, only (within the band) on its CPU's arithmetic.
 """
 from __future__ import annotations
 
@@ -17,8 +19,11 @@ from spot.sweep import REPRODUCTIONS, expand, load_spec, run_grid
 
 def check_regression(name: str = "regression", profile: str = "smoke", executor: str = "local",
                      jobs: int = 1, update: bool = False) -> int:
+    import torch
+
     from spot.report import collect
 
+    torch.set_num_threads(1)
     spec = load_spec(name)
     settings = spec.regression
     if "expected_file" not in settings or "tolerance" not in settings:

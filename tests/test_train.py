@@ -155,6 +155,23 @@ def test_spot_behaviour_model_is_cached_and_does_not_change_results(tmp_path, zo
     assert first == second
 
 
+def test_a_resumed_spot_run_takes_its_behaviour_model_from_the_checkpoint(
+        tmp_path, zoo_cache, monkeypatch):
+    import spot.agent
+
+    run = tmp_path / "run"
+    Trainer(spot_config(), run, progress=False).fit()
+    finished = (run / "metrics.csv").read_text()
+    (run / "result.json").unlink()  # as if killed after the last checkpoint
+
+    def refit(*args, **kwargs):
+        raise AssertionError("the behaviour model was fitted again")
+
+    monkeypatch.setattr(spot.agent, "fit_behavior", refit)
+    Trainer(spot_config(), run, progress=False).fit()
+    assert (run / "metrics.csv").read_text() == finished
+
+
 def test_pretrain_only_then_finetune_from_a_finished_run(tmp_path, capsys):
     common = ["--algo", "spot", "--dataset", "zoo/hopper-random", "--size", "3000",
               "--eval-episodes", "2", "--quiet", "--set", "behavior_steps=150",
