@@ -139,3 +139,18 @@ def test_killing_the_engine_loses_nothing_and_recomputes_nothing(tiny_spec):
         assert path.stat().st_mtime_ns == mtime, f"{path} was recomputed"
     assert all(json.loads(p.read_text())["status"] == "finished"
                for p in runs.glob("*/result.json"))
+
+
+def test_an_unfinished_run_shows_its_progress_but_no_score(tiny_spec):
+    from spot.report import build_report, collect
+
+    spec = load_spec(str(tiny_spec))
+    cell = expand(spec, spec.profile("smoke"))[0]
+    cell.run_dir.mkdir(parents=True)
+    (cell.run_dir / "metrics.csv").write_text(
+        "step,member,critic_loss,eval_score\n50,0,1.0,\n100,0,0.9,12.5\n")
+    frame = collect(spec, "smoke")
+    row = frame[frame["run_dir"] == str(cell.run_dir)].iloc[0]
+    assert row["reason"] == "unfinished: step 100 of 200, last evaluation 12.5"
+    assert row["score"] != row["score"]  # NaN: progress is never counted as a result
+    assert "unfinished: step 100 of 200" in (build_report(spec, "smoke") / "report.md").read_text()

@@ -41,8 +41,22 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
                     row["reason"] = f"diverged at step {min(steps)}"
             elif failed_path.is_file():
                 row["reason"] = json.loads(failed_path.read_text())["reason"]
+            else:
+                row["reason"] = _progress(cell.run_dir / "metrics.csv", cell.config)
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _progress(metrics_path: Path, config: dict) -> str | None:
+    """An unfinished run's last evaluation, from its metrics.csv (never counted as a score)."""
+    if not metrics_path.is_file():
+        return None
+    frame = pd.read_csv(metrics_path)
+    if "eval_score" not in frame or frame["eval_score"].isna().all():
+        return None
+    last = frame.dropna(subset=["eval_score"]).groupby("step")["eval_score"].mean()
+    return (f"unfinished: step {int(last.index[-1]):,} of {config['train']['steps']:,}, "
+            f"last evaluation {last.iloc[-1]:.1f}")
 
 
 def _machine_line(machine: dict) -> str:
