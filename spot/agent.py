@@ -33,7 +33,6 @@ import copy
 import csv
 import hashlib
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import torch
 from torch import Tensor, nn
@@ -41,12 +40,12 @@ from torch import Tensor, nn
 from spot.agents import Batch, CheckpointedAgent, register
 from spot.behavior import BehaviorConfig, fit_behavior, make_behavior_model
 from spot.nets import Critics, DeterministicActor, adam, compile_calls, soft_update
+from spot.paths import REPRODUCTIONS
 from spot.sac import TanhGaussianActor
 from spot.td3 import critic_update, smoothed_target_actions
 
 VARIANTS = ("spot", "gaussian", "no_qnorm", "stochastic", "stochastic_entropy")
-BEST_LAMBDA_CSV = Path(__file__).resolve().parents[1] / "reproductions" / "paper" / \
-    "spot_best_lambda.csv"
+BEST_LAMBDA_CSV = REPRODUCTIONS / "paper" / "spot_best_lambda.csv"
 
 
 @dataclass

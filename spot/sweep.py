@@ -23,9 +23,9 @@ from pathlib import Path
 import yaml
 
 from spot.errors import SpotError
+from spot.paths import REPRODUCTIONS
 from spot.runs import RunDir, atomic_write_text, config_hash
 
-REPRODUCTIONS = Path(__file__).resolve().parents[1] / "reproductions"
 SPEC_KEYS = {"name": str, "title": str, "description": str, "methods": list, "datasets": list,
              "hyperparameters": dict, "paper": dict, "profiles": dict, "figure": str,
              "regression": dict}

@@ -37,6 +37,7 @@ from spot.data.dataset import episode_returns
 from spot.data.scores import D4RL_REF_SCORES, normalize
 from spot.envs import ENVS, env_info
 from spot.errors import DatasetError
+from spot.paths import REPRODUCTIONS
 from spot.runs import atomic_write_text
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
@@ -47,8 +48,7 @@ LEVEL_SEEDS = {"random": 0, "medium": 1, "expert": 2}
 MEDIUM_BAND = {"halfcheetah": (4000.0, 5000.0), "hopper": (1200.0, 1800.0),
                "walker2d": (2500.0, 3300.0)}
 # Shipped behaviour policies and the manifest, in the repository beside the paper specs.
-ASSETS = Path(os.environ.get("SPOT_ZOO_ASSETS",
-                             Path(__file__).resolve().parents[2] / "reproductions" / "zoo"))
+ASSETS = Path(os.environ.get("SPOT_ZOO_ASSETS", REPRODUCTIONS / "zoo"))
 MANIFEST = ASSETS / "manifest.json"
 _ZOO_ID = re.compile(r"^zoo/([a-z0-9]+)-([a-z-]+)$")
 
