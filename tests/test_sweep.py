@@ -82,6 +82,17 @@ def test_table7_spec_expands_every_profile():
     assert ("halfcheetah-medium-expert", 1.0) in lams and ("hopper-medium", 0.1) in lams
 
 
+def test_spot_td3bc_spec_expands_every_profile():
+    spec = load_spec("spot_td3bc")
+    for profile in ("smoke", "quick", "paper"):
+        cells = expand(spec, spec.profile(profile))
+        assert len(cells) == 3 * 3 * len(spec.profile(profile).seeds)
+    quick = expand(spec, spec.profile("quick"))
+    variants = {c.config["agent"].get("variant") for c in quick if c.method.algo == "spot"}
+    assert variants == {"spot", "no_qnorm"}
+    assert {c.config["train"]["steps"] for c in quick} == {100_000}
+
+
 def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
     assert main(["reproduce", str(tiny_spec), "--profile", "smoke"]) == 0
     out = tiny_spec.parent / "reports" / "tiny" / "smoke"
