@@ -19,11 +19,8 @@ from spot.sweep import REPRODUCTIONS, expand, load_spec, run_grid
 
 def check_regression(name: str = "regression", profile: str = "smoke", executor: str = "local",
                      jobs: int = 1, update: bool = False) -> int:
-    import torch
-
     from spot.report import collect
 
-    torch.set_num_threads(1)
     spec = load_spec(name)
     settings = spec.regression
     if "expected_file" not in settings or "tolerance" not in settings:
@@ -34,7 +31,8 @@ def check_regression(name: str = "regression", profile: str = "smoke", executor:
         previous = os.environ.get("SPOT_RUNS_DIR")
         os.environ["SPOT_RUNS_DIR"] = runs
         try:
-            run_grid(expand(spec, spec.profile(profile)), executor=executor, jobs=jobs)
+            run_grid(expand(spec, spec.profile(profile)), executor=executor, jobs=jobs,
+                     threads=1)
             frame = collect(spec, profile)
         finally:
             if previous is None:

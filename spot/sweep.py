@@ -249,7 +249,7 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
 
 
 def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
-             stream=sys.stderr) -> dict[str, int]:
+             stream=sys.stderr, threads: int | None = None) -> dict[str, int]:
     """Train every runnable cell that has no result yet; report progress over the grid."""
     todo = [c for c in cells if c.status in ("pending", "interrupted", "failed")]
     for cell in todo:
@@ -285,9 +285,9 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         for cell in todo:
             counts["running"] += 1
             show(cell, "started")
-            finish(cell, _train_cell(cell.config, str(cell.run_dir), None))
+            finish(cell, _train_cell(cell.config, str(cell.run_dir), threads))
     elif executor == "process":
-        threads = max(1, (os.cpu_count() or 1) // jobs)
+        threads = threads or max(1, (os.cpu_count() or 1) // jobs)
         with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
             pending = {}
             for cell in todo:

@@ -187,8 +187,8 @@ class Trainer:
                                 weights_only=False)
             agent.load_state_dict(source["agent"])
             normalizer = StateNormalizer.from_state_dict(source["normalizer"])
-        elif hasattr(agent, "pretrain") and not (
-                self.run.checkpoint_path.is_file() and not self.pretrain_only):
+        elif hasattr(agent, "pretrain") and (self.pretrain_only
+                                             or not self.run.checkpoint_path.is_file()):
             # A resumed run's checkpoint holds its behaviour model: no refit, cache or not.
             agent.pretrain(dataset, normalizer, t.member_seeds, self.progress)
         if self.pretrain_only:

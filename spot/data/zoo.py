@@ -186,7 +186,7 @@ class SnapshotPolicy:
     def __call__(self, observation: np.ndarray, rng: np.random.Generator):
         obs = torch.as_tensor(observation[None, None], dtype=torch.float64)
         with torch.no_grad():
-            mean, log_std = (x[0, 0].double().numpy() for x in self.actor(obs))
+            mean, log_std = (x[0, 0].numpy() for x in self.actor(obs))
         noise = rng.standard_normal(mean.shape)
         u = mean + np.exp(log_std) * noise
         log_prob = (np.sum(-0.5 * noise**2 - log_std - 0.5 * np.log(2 * np.pi))
