@@ -28,7 +28,7 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from spot.nets import MemberLinear, MemberMLP, adam
-from spot.runs import atomic_torch_save, atomic_write_text, config_hash
+from spot.runs import atomic_torch_save, atomic_write_text, config_hash, exclusive_lock
 
 LOG_2PI = math.log(2 * math.pi)
 
@@ -171,12 +171,20 @@ def fit_behavior(model: nn.Module, observations: Tensor, actions: Tensor,
     cache; return it frozen. The cache is keyed by a hash of ``cache_key`` (dataset, config,
     seeds); an interrupted fit resumes from its partial checkpoint. Training draws all its
     randomness from its own generator seeded with ``seed``, so a run's result does not depend
-    on whether its behaviour model came from the cache.
+    on whether its behaviour model came from the cache. Runs of one grid that need the same
+    model at once (SPOT and its variants, in parallel workers) fit it once: the others wait.
     """
     digest = config_hash(cache_key)
     directory = behavior_cache_dir()
-    directory.mkdir(parents=True, exist_ok=True)
-    final, partial = directory / f"{digest}.pt", directory / f"{digest}.partial.pt"
+    with exclusive_lock(directory / f"{digest}.lock"):
+        return _fit_or_load(model, observations, actions, config, seed, cache_key, progress,
+                            checkpoint_every, directory / digest)
+
+
+def _fit_or_load(model: nn.Module, observations: Tensor, actions: Tensor,
+                 config: BehaviorConfig, seed: int, cache_key: dict, progress: bool,
+                 checkpoint_every: int, stem: Path) -> nn.Module:
+    final, partial = stem.with_suffix(".pt"), stem.with_suffix(".partial.pt")
     device = observations.device
     if final.is_file():
         model.load_state_dict(torch.load(final, map_location=device, weights_only=True))
@@ -212,6 +220,6 @@ def fit_behavior(model: nn.Module, observations: Tensor, actions: Tensor,
                                             "optimizer": optimizer.state_dict(),
                                             "generator": generator.get_state()})
     atomic_torch_save(final, model.state_dict())
-    atomic_write_text(directory / f"{digest}.json", json.dumps(cache_key, indent=2) + "\n")
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(cache_key, indent=2) + "\n")
     partial.unlink(missing_ok=True)
     return model.requires_grad_(False).eval()

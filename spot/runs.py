@@ -6,9 +6,12 @@ checkpoint resumes from it.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -36,6 +39,22 @@ def atomic_torch_save(path: Path, state) -> None:
         handle.flush()
         os.fsync(handle.fileno())
     os.replace(temporary, path)
+
+
+@contextmanager
+def exclusive_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``path`` (created if missing) for the block. Another
+    process (or another handle in this one) that asks for it waits; the OS releases it when its
+    holder dies, so a killed run never leaves it stuck. Guards work that several runs of one
+    grid may need at once (a zoo dataset, a behaviour model): one does it, the others wait and
+    then find it done."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as handle:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
 def config_hash(config: dict) -> str:

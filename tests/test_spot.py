@@ -179,3 +179,27 @@ def test_unknown_variant_is_refused():
 
     with pytest.raises(SpotError, match="unknown SPOT variant 'no_q'"):
         config_from_dict(SPOTConfig, {"variant": "no_q"})
+
+
+def test_concurrent_fits_of_one_behaviour_model_train_it_once(tmp_path, monkeypatch):
+    import threading
+
+    from spot.behavior import fit_behavior
+
+    monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path))
+    config = BehaviorConfig(hidden=(6, 6), steps=60)
+    obs, act = torch.randn(50, OBS), torch.rand(50, ACT) * 2 - 1
+    calls, models = [], [tiny_vae(seed) for seed in (1, 2)]
+    for model in models:
+        original = model.loss
+        model.loss = lambda *args, _original=original: calls.append(1) or _original(*args)
+    workers = [threading.Thread(target=fit_behavior, args=(model, obs, act, config, 0,
+                                                           {"dataset": "x"}, False))
+               for model in models]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
+    assert len(calls) == config.steps  # one fit; the other waited and loaded it
+    for a, b in zip(models[0].parameters(), models[1].parameters(), strict=True):
+        assert torch.equal(a, b)
