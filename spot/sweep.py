@@ -226,8 +226,21 @@ def expand(spec: Spec, profile: Profile) -> list[Cell]:
                 overrides = (row_defaults | profile_agent | method.config
                              | spec.hyperparameters.get(dataset, {}))
                 config = resolve_config(train, overrides)
-                cells.append(Cell(method, dataset, seed, source, config, run_dir_for(config)))
+                cell = Cell(method, dataset, seed, source, config, run_dir_for(config))
+                cell.skipped = _unavailable(cell, profile)
+                cells.append(cell)
     return cells
+
+
+def _unavailable(cell: Cell, profile: Profile) -> str | None:
+    """Why a zoo cell cannot run on this machine (its data cannot be made here yet), unless it
+    already ran: a finished or started run keeps its place in the grid and the report."""
+    if not cell.source.startswith("zoo/") or cell.run_dir.is_dir():
+        return None
+    from spot.data.zoo import zoo_unavailable
+
+    why = zoo_unavailable(cell.source, profile.size)
+    return f"not run: {why}" if why else None
 
 
 def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:

@@ -72,6 +72,23 @@ def test_expand_skips_antmaze_without_data(tiny_spec):
     assert {c.config["agent"]["alpha"] for c in runnable} == {2.5, 10.0}
 
 
+def test_zoo_rows_whose_data_cannot_be_made_here_are_skipped_until_they_ran(tiny_spec,
+                                                                           monkeypatch):
+    import spot.data.zoo as zoo
+
+    monkeypatch.setattr(zoo, "ASSETS", tiny_spec.parent / "no-policies")
+    spec = load_spec(str(tiny_spec.parent / "tiny.yaml"))
+    spec.datasets = ["hopper-medium-expert"]
+    profile = spec.profile("smoke")
+    profile.data = "zoo/{env}-{level}"
+    cells = expand(spec, profile)
+    assert {c.skipped for c in cells} == {
+        "not run: no medium and expert policy for hopper in the zoo yet "
+        "(spot datasets train-behavior hopper)"}
+    cells[0].run_dir.mkdir(parents=True)  # a run that started keeps its place in the grid
+    assert [c.skipped is None for c in expand(spec, profile)] == [True, False, False, False]
+
+
 def test_table7_spec_expands_every_profile():
     spec = load_spec("table7")
     for profile in ("smoke", "quick", "paper"):

@@ -86,6 +86,23 @@ def ensure_zoo(dataset_id: str, size: int | None = None, progress: bool = True) 
     return path
 
 
+def zoo_unavailable(dataset_id: str, size: int | None = None) -> str | None:
+    """Why zoo dataset ``dataset_id`` cannot be made here, or None when it is cached or can be
+    generated (its policies are shipped, or the SAC run's buffer is there for medium-replay)."""
+    family, level = parse_zoo_id(dataset_id)
+    if zoo_path(dataset_id, size).is_file() or level == "random":
+        return None
+    needs = {"medium": ["medium"], "expert": ["expert"], "medium-expert": ["medium", "expert"]}
+    missing = [lvl for lvl in needs.get(level, []) if not policy_path(family, lvl).is_file()]
+    if missing:
+        return (f"no {' and '.join(missing)} policy for {family} in the zoo yet "
+                f"(spot datasets train-behavior {family})")
+    if level == "medium-replay" and not (behavior_run_dir(family) / "checkpoint.pt").is_file():
+        return (f"{dataset_id} is not cached and needs the SAC run's buffer "
+                f"(spot datasets train-behavior {family})")
+    return None
+
+
 # The SAC run behind each environment's medium, medium-replay and expert datasets: checkpoint,
 # deterministic and stochastic evaluation (5 episodes) and a policy snapshot every 10k steps.
 BEHAVIOR_STEPS = {"hopper": 1_000_000, "walker2d": 1_000_000, "halfcheetah": 3_000_000}
