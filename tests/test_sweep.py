@@ -118,6 +118,7 @@ def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
                      "not run: no AntMaze data", "4 finished", "± ", "commit"):
         assert expected in markdown, expected
     assert (out / "figure.png").stat().st_size > 1000
+    assert (out / "curves.png").stat().st_size > 1000 and "(curves.png)" in markdown
     assert (out / "report.pdf").read_bytes().startswith(b"%PDF")
     # Reports are pure: rebuilding from the run directories gives the same Markdown.
     assert main(["report", str(tiny_spec), "--profile", "smoke"]) == 0

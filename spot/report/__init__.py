@@ -167,6 +167,66 @@ def bar_figure(spec: Spec, summary: pd.DataFrame, path: Path) -> str:
     return path.name
 
 
+def curve_figure(spec: Spec, frame: pd.DataFrame, path: Path) -> str | None:
+    """Evaluation score against gradient step, one panel per dataset: each method's mean over
+    its seeds (unfinished runs included, as far as they got) with the band between its seeds,
+    and the data's behaviour level dashed. Colours match the bar figure's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = []
+    for row in frame.itertuples():
+        metrics = Path(row.run_dir) / "metrics.csv" if isinstance(
+            getattr(row, "run_dir", None), str) else None
+        if metrics is None or not metrics.is_file():
+            continue
+        evals = pd.read_csv(metrics)
+        if "eval_score" not in evals or evals["eval_score"].isna().all():
+            continue
+        score = evals.dropna(subset=["eval_score"]).groupby("step")["eval_score"].mean()
+        curves.append(pd.DataFrame({"dataset": row.dataset, "method": row.method,
+                                    "seed": row.seed, "step": score.index, "score": score}))
+    if not curves:
+        return None
+    data = pd.concat(curves, ignore_index=True)
+    datasets = [d for d in spec.datasets if d in set(data["dataset"])]
+    columns = min(3, len(datasets))
+    rows = -(-len(datasets) // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 1.0 + 2.6 * rows),
+                                dpi=110, squeeze=False, layout="constrained")
+    for axis, dataset in zip(axes.flat, datasets, strict=False):
+        for i, method in enumerate(spec.methods):
+            runs = data[(data["dataset"] == dataset) & (data["method"] == method.key)]
+            if runs.empty:
+                continue
+            stats = runs.groupby("step")["score"].agg(["mean", "min", "max"])
+            axis.plot(stats.index, stats["mean"], color=f"C{i}", lw=1.2, label=method.label)
+            axis.fill_between(stats.index, stats["min"], stats["max"], color=f"C{i}", alpha=0.2)
+        behavior = (frame.loc[frame["dataset"] == dataset, "behavior_score"].dropna()
+                    if "behavior_score" in frame else pd.Series(dtype=float))
+        if len(behavior):
+            axis.axhline(float(behavior.iloc[0]), color="grey", ls="--", lw=1,
+                         label="data (behaviour)")
+        axis.set_title(dataset, fontsize=8)
+        axis.tick_params(labelsize=7)
+        axis.grid(alpha=0.3)
+    for axis in axes.flat[len(datasets):]:
+        axis.axis("off")
+    handles = {}
+    for axis in axes.flat:
+        for handle, label in zip(*axis.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, handle)
+    figure.legend(handles.values(), handles.keys(), loc="outside upper center",
+                  ncol=min(len(handles), 6), fontsize=7, frameon=False)
+    figure.supxlabel("gradient step", fontsize=8)
+    figure.supylabel("normalised score", fontsize=8)
+    figure.savefig(path, metadata={"Software": None})
+    plt.close(figure)
+    return path.name
+
+
 def _joined(values) -> str:
     values = sorted({str(v) for v in values if isinstance(v, str) and v})
     return "; ".join(values) if values else "none finished yet"
@@ -181,6 +241,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     out.mkdir(parents=True, exist_ok=True)
     table = score_table(spec, frame, summary)
     figure = bar_figure(spec, summary, out / "figure.png") if spec.figure == "bars" else None
+    curves = curve_figure(spec, frame, out / "curves.png")
     counts = frame["status"].value_counts().to_dict()
     problems = [f"{r.method} on {r.dataset}, seed {r.seed}: {r.status}"
                 + (f" ({r.reason})" if isinstance(r.reason, str) else "")
@@ -201,11 +262,16 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "table": table.to_markdown(), "figure": figure,
         "figure_caption": f"{spec.title}: reproduction (bars, ± std over seeds) and paper "
                           f"(black ticks), profile {profile.name}",
+        "curves": curves,
+        "curves_caption": "Evaluation score during training: mean over seeds (line), the "
+                          "range of the seeds (band), the data's behaviour level (dashed)",
         "problems": problems, "paper_file": spec.paper.get("file", "—"),
     }
     markdown = TEMPLATES.get_template("report.md.j2").render(**context)
     (out / "report.md").write_text(markdown)
     from spot.report.pdf import write_pdf
 
-    write_pdf(out / "report.pdf", context, table, out / figure if figure else None)
+    figures = [(out / name, context[caption]) for name, caption in
+               ((figure, "figure_caption"), (curves, "curves_caption")) if name]
+    write_pdf(out / "report.pdf", context, table, figures)
     return out

@@ -20,7 +20,8 @@ def _inline(text: str) -> str:
     return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", text)
 
 
-def write_pdf(path: Path, context: dict, table: pd.DataFrame, figure: Path | None) -> None:
+def write_pdf(path: Path, context: dict, table: pd.DataFrame,
+              figures: list[tuple[Path, str]]) -> None:
     styles = getSampleStyleSheet()
     small = styles["BodyText"].clone("small", fontSize=7, leading=8.5)
     document = SimpleDocTemplate(str(path), pagesize=landscape(A4), leftMargin=1.2 * cm,
@@ -55,11 +56,11 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame, figure: Path | Non
                               ("BACKGROUND", (0, 0), (-1, 0), colors.whitesmoke),
                               ("VALIGN", (0, 0), (-1, -1), "TOP")]))
     story += [grid, Spacer(1, 8)]
-    if figure is not None:
+    for figure, caption in figures:
         image = Image(str(figure))
-        scale = min(1.0, 24 * cm / image.drawWidth)
+        scale = min(1.0, 24 * cm / image.drawWidth, 17 * cm / image.drawHeight)
         image.drawWidth, image.drawHeight = image.drawWidth * scale, image.drawHeight * scale
-        story += [image, Paragraph(_inline(context["figure_caption"]), small)]
+        story += [image, Paragraph(_inline(caption), small), Spacer(1, 6)]
     if context["problems"]:
         story += [Spacer(1, 6), Paragraph("Runs that did not finish", styles["Heading3"])]
         story += [Paragraph(_inline(line), small) for line in context["problems"]]
