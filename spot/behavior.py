@@ -176,19 +176,22 @@ def fit_behavior(model: nn.Module, observations: Tensor, actions: Tensor,
     """
     digest = config_hash(cache_key)
     directory = behavior_cache_dir()
-    with exclusive_lock(directory / f"{digest}.lock"):
-        return _fit_or_load(model, observations, actions, config, seed, cache_key, progress,
-                            checkpoint_every, directory / digest)
+    final = directory / f"{digest}.pt"
+    if not final.is_file():  # written atomically: a file that is there is complete
+        with exclusive_lock(directory / f"{digest}.lock"):
+            if not final.is_file():  # another process may have fitted it while this one waited
+                _fit(model, observations, actions, config, seed, cache_key, progress,
+                     checkpoint_every, directory / digest)
+    model.load_state_dict(torch.load(final, map_location=observations.device,
+                                     weights_only=True))
+    return model.requires_grad_(False).eval()
 
 
-def _fit_or_load(model: nn.Module, observations: Tensor, actions: Tensor,
-                 config: BehaviorConfig, seed: int, cache_key: dict, progress: bool,
-                 checkpoint_every: int, stem: Path) -> nn.Module:
+def _fit(model: nn.Module, observations: Tensor, actions: Tensor, config: BehaviorConfig,
+         seed: int, cache_key: dict, progress: bool, checkpoint_every: int,
+         stem: Path) -> None:
     final, partial = stem.with_suffix(".pt"), stem.with_suffix(".partial.pt")
     device = observations.device
-    if final.is_file():
-        model.load_state_dict(torch.load(final, map_location=device, weights_only=True))
-        return model.requires_grad_(False).eval()
     generator = torch.Generator(device=device).manual_seed(seed)
     optimizer = adam(model.parameters(), lr=config.lr)
     step = 0
@@ -222,4 +225,3 @@ def _fit_or_load(model: nn.Module, observations: Tensor, actions: Tensor,
     atomic_torch_save(final, model.state_dict())
     atomic_write_text(stem.with_suffix(".json"), json.dumps(cache_key, indent=2) + "\n")
     partial.unlink(missing_ok=True)
-    return model.requires_grad_(False).eval()

@@ -6,7 +6,6 @@ checkpoint resumes from it.
 """
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
@@ -17,6 +16,11 @@ from pathlib import Path
 import torch
 
 from spot.errors import SpotError
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks; parallel runs may then repeat shared work
+    fcntl = None
 
 
 def _temporary(path: Path) -> Path:
@@ -47,8 +51,11 @@ def exclusive_lock(path: Path) -> Iterator[None]:
     process (or another handle in this one) that asks for it waits; the OS releases it when its
     holder dies, so a killed run never leaves it stuck. Guards work that several runs of one
     grid may need at once (a zoo dataset, a behaviour model): one does it, the others wait and
-    then find it done."""
+    then find it done. Not re-entrant: taking it again while holding it waits forever."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    if fcntl is None:
+        yield
+        return
     with open(path, "a") as handle:
         fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
         try:

@@ -234,8 +234,10 @@ def expand(spec: Spec, profile: Profile) -> list[Cell]:
 
 def _unavailable(cell: Cell, profile: Profile) -> str | None:
     """Why a zoo cell cannot run on this machine (its data cannot be made here yet), unless it
-    already ran: a finished or started run keeps its place in the grid and the report."""
-    if not cell.source.startswith("zoo/") or cell.run_dir.is_dir():
+    already trained: a finished or started run keeps its place in the grid and the report."""
+    run = RunDir(cell.run_dir)
+    if not cell.source.startswith("zoo/") or any(
+            p.is_file() for p in (run.result_path, run.checkpoint_path, run.metrics_path)):
         return None
     from spot.data.zoo import zoo_unavailable
 

@@ -183,16 +183,25 @@ def test_unknown_variant_is_refused():
 
 def test_concurrent_fits_of_one_behaviour_model_train_it_once(tmp_path, monkeypatch):
     import threading
+    import time
 
     from spot.behavior import fit_behavior
 
     monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path))
-    config = BehaviorConfig(hidden=(6, 6), steps=60)
+    config = BehaviorConfig(hidden=(5, 5), steps=60)  # tiny_vae's widths
     obs, act = torch.randn(50, OBS), torch.rand(50, ACT) * 2 - 1
     calls, models = [], [tiny_vae(seed) for seed in (1, 2)]
+
+    def counted(original):
+        def loss(*args):
+            calls.append(1)
+            if len(calls) == 1:
+                time.sleep(0.5)  # the other thread arrives while this one is fitting
+            return original(*args)
+        return loss
+
     for model in models:
-        original = model.loss
-        model.loss = lambda *args, _original=original: calls.append(1) or _original(*args)
+        model.loss = counted(model.loss)
     workers = [threading.Thread(target=fit_behavior, args=(model, obs, act, config, 0,
                                                            {"dataset": "x"}, False))
                for model in models]

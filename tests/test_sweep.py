@@ -72,21 +72,36 @@ def test_expand_skips_antmaze_without_data(tiny_spec):
     assert {c.config["agent"]["alpha"] for c in runnable} == {2.5, 10.0}
 
 
-def test_zoo_rows_whose_data_cannot_be_made_here_are_skipped_until_they_ran(tiny_spec,
-                                                                           monkeypatch):
+def test_zoo_rows_whose_data_cannot_be_made_here_are_skipped_until_they_ran(
+        tiny_spec, monkeypatch, capsys):
     import spot.data.zoo as zoo
 
+    monkeypatch.setenv("SPOT_DATA_DIR", str(tiny_spec.parent / "cache"))
     monkeypatch.setattr(zoo, "ASSETS", tiny_spec.parent / "no-policies")
-    spec = load_spec(str(tiny_spec.parent / "tiny.yaml"))
-    spec.datasets = ["hopper-medium-expert"]
+    monkeypatch.setattr(zoo, "read_manifest", lambda: {"envs": {}})
+    path = tiny_spec.parent / "unavailable.yaml"
+    path.write_text(TINY.replace("[hopper-random, antmaze-umaze]",
+                                 "[hopper-medium-expert, hopper-medium-replay]")
+                    .replace('"zoo/{env}-random"', '"zoo/{env}-{level}"'))
+    spec = load_spec(str(path))
     profile = spec.profile("smoke")
-    profile.data = "zoo/{env}-{level}"
     cells = expand(spec, profile)
-    assert {c.skipped for c in cells} == {
-        "not run: no medium and expert policy for hopper in the zoo yet "
-        "(spot datasets train-behavior hopper)"}
-    cells[0].run_dir.mkdir(parents=True)  # a run that started keeps its place in the grid
-    assert [c.skipped is None for c in expand(spec, profile)] == [True, False, False, False]
+    assert {c.dataset: c.skipped for c in cells} == {
+        "hopper-medium-expert": "not run: no medium and expert policy for hopper in the zoo "
+        "yet (spot datasets train-behavior hopper, then spot datasets select hopper)",
+        "hopper-medium-replay": "not run: no medium snapshot for hopper in the zoo yet (spot "
+        "datasets train-behavior hopper, then spot datasets select hopper)"}
+    # The report says why; nothing was trained.
+    assert main(["reproduce", str(path), "--profile", "smoke"]) == 0
+    markdown = (tiny_spec.parent / "reports" / "tiny" / "smoke" / "report.md").read_text()
+    assert "no medium and expert policy for hopper" in markdown
+    assert not (tiny_spec.parent / "runs").exists()
+    # A run that started (here: one that logged metrics) keeps its place in the grid; an
+    # empty directory (a run whose data failed to load) does not.
+    cells[0].run_dir.mkdir(parents=True)
+    assert all(c.skipped for c in expand(spec, profile))
+    (cells[0].run_dir / "metrics.csv").write_text("step\n")
+    assert [c.skipped is None for c in expand(spec, profile)] == [True] + [False] * 7
 
 
 def test_table7_spec_expands_every_profile():

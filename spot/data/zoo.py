@@ -88,19 +88,41 @@ def ensure_zoo(dataset_id: str, size: int | None = None, progress: bool = True) 
 
 def zoo_unavailable(dataset_id: str, size: int | None = None) -> str | None:
     """Why zoo dataset ``dataset_id`` cannot be made here, or None when it is cached or can be
-    generated (its policies are shipped, or the SAC run's buffer is there for medium-replay)."""
+    generated: random always; medium and expert from shipped policies; medium-expert from
+    those or the cached halves; medium-replay from the SAC run's buffer once it holds the
+    medium snapshot's step."""
     family, level = parse_zoo_id(dataset_id)
     if zoo_path(dataset_id, size).is_file() or level == "random":
         return None
-    needs = {"medium": ["medium"], "expert": ["expert"], "medium-expert": ["medium", "expert"]}
-    missing = [lvl for lvl in needs.get(level, []) if not policy_path(family, lvl).is_file()]
+    train = (f"spot datasets train-behavior {family}, then spot datasets select {family}")
+    if level == "medium-replay":
+        medium = read_manifest()["envs"].get(family, {}).get("policies", {}).get("medium")
+        if medium is None:
+            return f"no medium snapshot for {family} in the zoo yet ({train})"
+        if _behavior_steps_done(family) < medium["step"]:
+            return (f"{dataset_id} is not cached and needs the SAC run's buffer up to step "
+                    f"{medium['step']:,} (spot datasets train-behavior {family})")
+        return None
+    halves = ["medium", "expert"] if level == "medium-expert" else [level]
+    missing = [half for half in halves if not policy_path(family, half).is_file()
+               and not zoo_path(f"zoo/{family}-{half}", size).is_file()]
     if missing:
-        return (f"no {' and '.join(missing)} policy for {family} in the zoo yet "
-                f"(spot datasets train-behavior {family})")
-    if level == "medium-replay" and not (behavior_run_dir(family) / "checkpoint.pt").is_file():
-        return (f"{dataset_id} is not cached and needs the SAC run's buffer "
-                f"(spot datasets train-behavior {family})")
+        return f"no {' and '.join(missing)} policy for {family} in the zoo yet ({train})"
     return None
+
+
+def _behavior_steps_done(family: str) -> int:
+    """How far the SAC behaviour run's saved checkpoint got (0 without one)."""
+    run = behavior_run_dir(family)
+    if not (run / "checkpoint.pt").is_file():
+        return 0
+    if (run / "result.json").is_file():
+        return BEHAVIOR_STEPS[family]
+    with open(run / "metrics.csv") as handle:  # checkpoints land on evaluation steps
+        steps = [int(row["step"]) for row in csv.DictReader(handle)
+                 if row.get("eval_stochastic_return")]
+    checkpoint_every = behavior_run_config(family)["train"]["checkpoint_every"]
+    return max((s for s in steps if s % checkpoint_every == 0), default=0)
 
 
 # The SAC run behind each environment's medium, medium-replay and expert datasets: checkpoint,

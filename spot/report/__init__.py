@@ -26,7 +26,7 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
     for cell in expand(spec, spec.profile(profile_name)):
         row = {"method": cell.method.key, "dataset": cell.dataset, "seed": cell.seed,
                "status": cell.status, "score": np.nan, "reason": cell.skipped}
-        if cell.run_dir is not None:
+        if cell.run_dir is not None and not cell.skipped:
             row["run_dir"] = str(cell.run_dir)
             result_path, failed_path = cell.run_dir / "result.json", cell.run_dir / "failed.json"
             if result_path.is_file():
@@ -178,10 +178,10 @@ def curve_figure(spec: Spec, frame: pd.DataFrame, path: Path) -> str | None:
 
     curves = []
     for row in frame.itertuples():
-        metrics = Path(row.run_dir) / "metrics.csv" if isinstance(
-            getattr(row, "run_dir", None), str) else None
-        if metrics is None or not metrics.is_file():
+        run_dir = getattr(row, "run_dir", None)  # NaN for cells that have none
+        if not isinstance(run_dir, str) or not (Path(run_dir) / "metrics.csv").is_file():
             continue
+        metrics = Path(run_dir) / "metrics.csv"
         evals = pd.read_csv(metrics)
         if "eval_score" not in evals or evals["eval_score"].isna().all():
             continue
