@@ -125,12 +125,14 @@ def _metrics_csv(rows: list[dict]) -> str:
 
 
 def git_commit() -> str | None:
-    """The suite's commit, with ``-dirty`` when the tree has uncommitted changes."""
+    """The suite's commit, with ``-dirty`` when its code has uncommitted changes (results
+    committed under runs/ and reports/ do not count: they change while a grid runs)."""
     root = Path(__file__).resolve().parents[1]
     try:
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root,
                                 capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":!runs", ":!reports"],
                                cwd=root, capture_output=True, text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
