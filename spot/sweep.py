@@ -158,6 +158,7 @@ def load_spec(name: str) -> Spec:
             if key not in profile:
                 raise SpotError(f"{where}: missing key '{key}'")
         profiles[name_] = Profile(name=name_, **profile)
+        profiles[name_].description = profiles[name_].description.strip()  # YAML's folded ">"
     _check(raw.get("paper", {}), PAPER_KEYS, f"{path}: paper")
     _check(raw.get("regression", {}), REGRESSION_KEYS, f"{path}: regression")
     for dataset, values in raw.get("hyperparameters", {}).items():

@@ -60,7 +60,8 @@ def _progress(metrics_path: Path, config: dict) -> str | None:
 
 
 def _machine_line(machine: dict) -> str:
-    parts = [machine.get("platform"), f"{machine.get('threads')} threads",
+    threads = machine.get("threads")
+    parts = [machine.get("platform"), f"{threads} thread{'' if threads == 1 else 's'}",
              f"torch {machine.get('torch')}", machine.get("cuda")]
     return ", ".join(str(p) for p in parts if p and p != "None threads")
 
