@@ -81,12 +81,24 @@ def source_rows(offline_config: dict) -> int:
                          progress=False))
 
 
+def _names(text: str) -> list[str]:
+    return [name.strip() for name in text.split(",") if name.strip()]
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        return [int(seed) for seed in _names(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seeds are integers, got {text!r}") from None
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from spot.report import build_report
-    from spot.sweep import expand, load_spec, run_grid
+    from spot.sweep import expand, load_spec, run_grid, select
 
     spec = load_spec(args.name)
-    cells = expand(spec, spec.profile(args.profile))
+    cells = select(expand(spec, spec.profile(args.profile)), args.datasets, args.methods,
+                   args.seeds)
     counts = run_grid(cells, executor=args.executor, jobs=args.jobs)
     out = build_report(spec, args.profile)
     print(f"report: {out / 'report.md'}")
@@ -309,6 +321,11 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--profile", default="quick", choices=("smoke", "quick", "paper"))
     reproduce.add_argument("--executor", default="local", choices=("local", "process"))
     reproduce.add_argument("--jobs", type=int, default=1)
+    reproduce.add_argument("--datasets", type=_names, metavar="A,B",
+                           help="train only these dataset rows (the report covers the grid)")
+    reproduce.add_argument("--methods", type=_names, metavar="A,B",
+                           help="train only these method keys")
+    reproduce.add_argument("--seeds", type=_seeds, metavar="0,1", help="train only these seeds")
     reproduce.set_defaults(func=cmd_reproduce)
     report = commands.add_parser("report", help="rebuild a report from its run directories")
     report.add_argument("name")

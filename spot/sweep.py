@@ -246,6 +246,26 @@ def _unavailable(cell: Cell, profile: Profile) -> str | None:
     return f"not run: {why}" if why else None
 
 
+def select(cells: list[Cell], datasets: list[str] | None = None,
+           methods: list[str] | None = None, seeds: list[int] | None = None) -> list[Cell]:
+    """The cells of the chosen dataset rows, method keys and seeds (None: all), in the grid's
+    order; a value the grid does not have is refused in one line."""
+    chosen = []
+    for name, wanted, known in (("dataset", datasets, [c.dataset for c in cells]),
+                                ("method", methods, [c.method.key for c in cells]),
+                                ("seed", seeds, [c.seed for c in cells])):
+        unknown = [w for w in wanted or [] if w not in known]
+        if unknown:
+            raise SpotError(f"unknown {name} {unknown[0]!r} for this spec and profile; known: "
+                            f"{', '.join(map(str, dict.fromkeys(known)))}")
+    for cell in cells:
+        if ((datasets is None or cell.dataset in datasets)
+                and (methods is None or cell.method.key in methods)
+                and (seeds is None or cell.seed in seeds)):
+            chosen.append(cell)
+    return chosen
+
+
 def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
     """Train one cell (in this process or a worker); a failure is written, not raised."""
     import torch
@@ -265,8 +285,10 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
 
 
 def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
-             stream=sys.stderr, threads: int | None = None) -> dict[str, int]:
-    """Train every runnable cell that has no result yet; report progress over the grid."""
+             stream=None, threads: int | None = None) -> dict[str, int]:
+    """Train every runnable cell that has no result yet; report progress over the grid (to
+    ``stream``, standard error by default)."""
+    stream = stream or sys.stderr
     todo = [c for c in cells if c.status in ("pending", "interrupted", "failed")]
     for cell in todo:
         (cell.run_dir / "failed.json").unlink(missing_ok=True)

@@ -104,6 +104,17 @@ def test_zoo_rows_whose_data_cannot_be_made_here_are_skipped_until_they_ran(
     assert [c.skipped is None for c in expand(spec, profile)] == [True] + [False] * 7
 
 
+def test_reproduce_can_train_part_of_the_grid(tiny_spec, capsys):
+    assert main(["reproduce", str(tiny_spec), "--profile", "smoke", "--methods", "td3_bc",
+                 "--seeds", "1"]) == 0
+    assert "1/1 done" in capsys.readouterr().err.splitlines()[-1]
+    runs = sorted(p.name.split("-")[-2] for p in (tiny_spec.parent / "runs").iterdir())
+    assert runs == ["s1"]
+    assert main(["reproduce", str(tiny_spec), "--profile", "smoke", "--datasets",
+                 "hopper-radnom"]) == 2
+    assert "unknown dataset 'hopper-radnom'" in capsys.readouterr().err
+
+
 def test_table7_spec_expands_every_profile():
     spec = load_spec("table7")
     for profile in ("smoke", "quick", "paper"):
