@@ -141,7 +141,8 @@ def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
     out = tiny_spec.parent / "reports" / "tiny" / "smoke"
     markdown = (out / "report.md").read_text()
     for expected in ("Tiny grid", "`smoke`", "0, 1", "zoo (gymnasium v5, D4RL recipe)",
-                     "not run: no AntMaze data", "4 finished", "± ", "commit"):
+                     "not run: no AntMaze data", "4 finished", "± ", "commit",
+                     "mean of its last 10 evaluations"):
         assert expected in markdown, expected
     assert (out / "figure.png").stat().st_size > 1000
     assert (out / "curves.png").stat().st_size > 1000 and "(curves.png)" in markdown

@@ -34,6 +34,9 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
                 row |= {"score": result["normalized_score"] if result["normalized_score"]
                         is not None else np.nan, "data_source": result["data_source"],
                         "behavior_score": result.get("behavior_score"),
+                        "last10": float(np.mean([m["last10_score"] for m in result["members"]
+                                                 if m.get("last10_score") is not None]
+                                                or [np.nan])),
                         "commit": result.get("commit"), "finished_at": result.get("finished_at"),
                         "processor": _machine_line(result.get("machine", {}))}
                 if result["status"] == "diverged":
@@ -111,6 +114,23 @@ def _cell_text(row: pd.Series, frame: pd.DataFrame) -> str:
             paper += f", Δ {row['difference']:+.1f}"
         text += f"<br>{paper}"
     return text
+
+
+def late_table(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
+    """Each finished run scored by the mean of its last 10 evaluations, mean ± std over seeds:
+    the same runs as the score table, less at the mercy of one evaluation."""
+    labels = {m.key: m.label for m in spec.methods}
+    table = pd.DataFrame(index=spec.datasets, columns=[labels[m.key] for m in spec.methods])
+    finished = frame[frame["status"].isin(["finished", "diverged"])]
+    if "last10" in finished:
+        for (dataset, method), runs in finished.groupby(["dataset", "method"]):
+            values = runs["last10"].dropna()
+            if len(values):
+                table.loc[dataset, labels[method]] = (
+                    f"{values.mean():.1f} ± {values.std(ddof=0):.1f} ({len(values)} "
+                    f"seed{'' if len(values) == 1 else 's'})")
+    table.index.name = "dataset"
+    return table.dropna(how="all").fillna("—")
 
 
 def score_table(spec: Spec, frame: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
@@ -241,6 +261,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     out = out_root / spec.name / profile_name
     out.mkdir(parents=True, exist_ok=True)
     table = score_table(spec, frame, summary)
+    late = late_table(spec, frame)
     figure = bar_figure(spec, summary, out / "figure.png") if spec.figure == "bars" else None
     curves = curve_figure(spec, frame, out / "curves.png")
     counts = frame["status"].value_counts().to_dict()
@@ -261,6 +282,10 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                       "not D4RL, so differences from the paper mix the method and the data."
                       if profile.data.startswith("zoo/") else ""),
         "table": table.to_markdown(), "figure": figure,
+        "late_table": late.to_markdown() if len(late) else "",
+        "late_note": f"The same finished runs, each scored by the mean of its last 10 "
+                     f"evaluations (its last {10 * profile.eval_every:,} steps), mean ± std "
+                     f"over seeds: less at the mercy of one evaluation than the table above.",
         "figure_caption": f"{spec.title}: reproduction (bars, ± std over seeds) and paper "
                           f"(black ticks), profile {profile.name}",
         "curves": curves,
@@ -274,5 +299,5 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
 
     figures = [(out / name, context[caption]) for name, caption in
                ((figure, "figure_caption"), (curves, "curves_caption")) if name]
-    write_pdf(out / "report.pdf", context, table, figures)
+    write_pdf(out / "report.pdf", context, table, figures, late)
     return out

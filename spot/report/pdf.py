@@ -20,8 +20,20 @@ def _inline(text: str) -> str:
     return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", text)
 
 
+def _grid(table: pd.DataFrame, style) -> Table:
+    header = [table.index.name or "", *table.columns]
+    body = [[Paragraph(_inline(index), style), *(Paragraph(_inline(v), style) for v in row)]
+            for index, row in zip(table.index, table.itertuples(index=False), strict=True)]
+    grid = Table([[Paragraph(f"<b>{_inline(h)}</b>", style) for h in header], *body],
+                 repeatRows=1)
+    grid.setStyle(TableStyle([("GRID", (0, 0), (-1, -1), 0.25, colors.grey),
+                              ("BACKGROUND", (0, 0), (-1, 0), colors.whitesmoke),
+                              ("VALIGN", (0, 0), (-1, -1), "TOP")]))
+    return grid
+
+
 def write_pdf(path: Path, context: dict, table: pd.DataFrame,
-              figures: list[tuple[Path, str]]) -> None:
+              figures: list[tuple[Path, str]], late: pd.DataFrame | None = None) -> None:
     styles = getSampleStyleSheet()
     small = styles["BodyText"].clone("small", fontSize=7, leading=8.5)
     document = SimpleDocTemplate(str(path), pagesize=landscape(A4), leftMargin=1.2 * cm,
@@ -47,15 +59,10 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
              Paragraph("Each cell: the D4RL-normalised score at the last evaluation, mean ± std "
                        "over seeds; below it the paper's value and the difference. "
                        + _inline(context["data_note"]), small), Spacer(1, 6)]
-    header = [table.index.name or "", *table.columns]
-    body = [[Paragraph(_inline(index), small), *(Paragraph(_inline(v), small) for v in row)]
-            for index, row in zip(table.index, table.itertuples(index=False), strict=True)]
-    grid = Table([[Paragraph(f"<b>{_inline(h)}</b>", small) for h in header], *body],
-                 repeatRows=1)
-    grid.setStyle(TableStyle([("GRID", (0, 0), (-1, -1), 0.25, colors.grey),
-                              ("BACKGROUND", (0, 0), (-1, 0), colors.whitesmoke),
-                              ("VALIGN", (0, 0), (-1, -1), "TOP")]))
-    story += [grid, Spacer(1, 8)]
+    story += [_grid(table, small), Spacer(1, 8)]
+    if late is not None and len(late):
+        story += [Paragraph(_inline(context["late_note"]), small), Spacer(1, 4),
+                  _grid(late, small), Spacer(1, 8)]
     for figure, caption in figures:
         image = Image(str(figure))
         scale = min(1.0, 24 * cm / image.drawWidth, 17 * cm / image.drawHeight)
