@@ -118,9 +118,7 @@ def _behavior_steps_done(family: str) -> int:
         return 0
     if (run / "result.json").is_file():
         return BEHAVIOR_STEPS[family]
-    with open(run / "metrics.csv") as handle:  # checkpoints land on evaluation steps
-        steps = [int(row["step"]) for row in csv.DictReader(handle)
-                 if row.get("eval_stochastic_return")]
+    steps = [int(row["step"]) for row in _behavior_metrics(family)]  # evaluation steps
     checkpoint_every = behavior_run_config(family)["train"]["checkpoint_every"]
     return max((s for s in steps if s % checkpoint_every == 0), default=0)
 
