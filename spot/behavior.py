@@ -28,7 +28,7 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from spot.nets import MemberLinear, MemberMLP, adam
-from spot.runs import atomic_torch_save, atomic_write_text, config_hash, exclusive_lock
+from spot.runs import atomic_torch_save, atomic_write_text, config_hash, make_once
 
 LOG_2PI = math.log(2 * math.pi)
 
@@ -176,12 +176,9 @@ def fit_behavior(model: nn.Module, observations: Tensor, actions: Tensor,
     """
     digest = config_hash(cache_key)
     directory = behavior_cache_dir()
-    final = directory / f"{digest}.pt"
-    if not final.is_file():  # written atomically: a file that is there is complete
-        with exclusive_lock(directory / f"{digest}.lock"):
-            if not final.is_file():  # another process may have fitted it while this one waited
-                _fit(model, observations, actions, config, seed, cache_key, progress,
-                     checkpoint_every, directory / digest)
+    final = make_once(directory / f"{digest}.pt",
+                      lambda: _fit(model, observations, actions, config, seed, cache_key,
+                                   progress, checkpoint_every, directory / digest))
     model.load_state_dict(torch.load(final, map_location=observations.device,
                                      weights_only=True))
     return model.requires_grad_(False).eval()

@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -62,6 +62,18 @@ def exclusive_lock(path: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+
+
+def make_once(path: Path, make: Callable[[], None]) -> Path:
+    """Call ``make`` to create the file ``path`` unless it exists, and return ``path``. Runs
+    that need the same file at once (a zoo dataset, a behaviour model) make it once: the
+    others wait on the lock and then find it there. ``make`` must write ``path`` atomically,
+    so that a file that is there is complete."""
+    if not path.is_file():
+        with exclusive_lock(path.with_name(path.name + ".lock")):
+            if not path.is_file():  # another process may have made it while this one waited
+                make()
+    return path
 
 
 def config_hash(config: dict) -> str:

@@ -38,7 +38,7 @@ from spot.data.scores import D4RL_REF_SCORES, normalize
 from spot.envs import ENVS, env_info
 from spot.errors import DatasetError
 from spot.paths import REPRODUCTIONS
-from spot.runs import atomic_write_text, exclusive_lock
+from spot.runs import atomic_write_text, make_once
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 FULL_SIZE = 1_000_000
@@ -78,12 +78,8 @@ def zoo_path(dataset_id: str, size: int | None = None) -> Path:
 
 def ensure_zoo(dataset_id: str, size: int | None = None, progress: bool = True) -> Path:
     """The cached file of a zoo dataset, generated first if it is not there yet."""
-    path = zoo_path(dataset_id, size)
-    if not path.is_file():
-        with exclusive_lock(path.with_name(path.name + ".lock")):
-            if not path.is_file():  # another process may have made it while this one waited
-                generate(dataset_id, size, progress=progress)
-    return path
+    return make_once(zoo_path(dataset_id, size),
+                     lambda: generate(dataset_id, size, progress=progress))
 
 
 def zoo_unavailable(dataset_id: str, size: int | None = None) -> str | None:
