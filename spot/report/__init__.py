@@ -45,19 +45,28 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
             elif failed_path.is_file():
                 row["reason"] = json.loads(failed_path.read_text())["reason"]
             else:
-                row["reason"] = _progress(cell.run_dir / "metrics.csv", cell.config)
+                row["reason"] = _progress(cell.run_dir, cell.config)
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def _progress(metrics_path: Path, config: dict) -> str | None:
-    """An unfinished run's last evaluation, from its metrics.csv (never counted as a score)."""
+def evaluation_scores(run_dir: Path) -> pd.Series | None:
+    """A run's evaluation scores by gradient step (the mean over its members), from its
+    metrics.csv; None when it has no evaluation yet."""
+    metrics_path = Path(run_dir) / "metrics.csv"
     if not metrics_path.is_file():
         return None
     frame = pd.read_csv(metrics_path)
     if "eval_score" not in frame or frame["eval_score"].isna().all():
         return None
-    last = frame.dropna(subset=["eval_score"]).groupby("step")["eval_score"].mean()
+    return frame.dropna(subset=["eval_score"]).groupby("step")["eval_score"].mean()
+
+
+def _progress(run_dir: Path, config: dict) -> str | None:
+    """An unfinished run's last evaluation (never counted as a score)."""
+    last = evaluation_scores(run_dir)
+    if last is None:
+        return None
     return (f"unfinished: step {int(last.index[-1]):,} of {config['train']['steps']:,}, "
             f"last evaluation {last.iloc[-1]:.1f}")
 
@@ -200,13 +209,9 @@ def curve_figure(spec: Spec, frame: pd.DataFrame, path: Path) -> str | None:
     curves = []
     for row in frame.itertuples():
         run_dir = getattr(row, "run_dir", None)  # NaN for cells that have none
-        if not isinstance(run_dir, str) or not (Path(run_dir) / "metrics.csv").is_file():
+        score = evaluation_scores(Path(run_dir)) if isinstance(run_dir, str) else None
+        if score is None:
             continue
-        metrics = Path(run_dir) / "metrics.csv"
-        evals = pd.read_csv(metrics)
-        if "eval_score" not in evals or evals["eval_score"].isna().all():
-            continue
-        score = evals.dropna(subset=["eval_score"]).groupby("step")["eval_score"].mean()
         curves.append(pd.DataFrame({"dataset": row.dataset, "method": row.method,
                                     "seed": row.seed, "step": score.index, "score": score}))
     if not curves:
