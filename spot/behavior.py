@@ -191,14 +191,14 @@ def _fit(model: nn.Module, observations: Tensor, actions: Tensor, config: Behavi
     device = observations.device
     generator = torch.Generator(device=device).manual_seed(seed)
     optimizer = adam(model.parameters(), lr=config.lr)
-    step = 0
+    step, history = 0, []
     if partial.is_file():
         state = torch.load(partial, map_location=device, weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         generator.set_state(state["generator"].cpu() if device.type == "cpu"
                             else state["generator"])
-        step = state["step"]
+        step, history = state["step"], state.get("history", [])
     members = next(model.parameters()).shape[0]
     loss_sum = torch.zeros(members, device=device)
     with tqdm(total=config.steps, initial=step, disable=not progress, unit="step",
@@ -214,11 +214,17 @@ def _fit(model: nn.Module, observations: Tensor, actions: Tensor, config: Behavi
             step += 1
             bar.update(1)
             if step % checkpoint_every == 0 or step == config.steps:
-                bar.set_postfix(loss=f"{(loss_sum / checkpoint_every).mean().item():.4f}")
+                window = step - (history[-1][0] if history else 0)
+                mean_loss = (loss_sum / window).tolist()
+                history.append([step, mean_loss])
+                bar.set_postfix(loss=f"{sum(mean_loss) / members:.4f}")
                 loss_sum.zero_()
                 atomic_torch_save(partial, {"model": model.state_dict(), "step": step,
                                             "optimizer": optimizer.state_dict(),
-                                            "generator": generator.get_state()})
+                                            "generator": generator.get_state(),
+                                            "history": history})
     atomic_torch_save(final, model.state_dict())
-    atomic_write_text(stem.with_suffix(".json"), json.dumps(cache_key, indent=2) + "\n")
+    # The training loss per member, averaged since the previous checkpoint: how far the fit got.
+    record = cache_key | {"loss_history": [{"step": s, "loss": loss} for s, loss in history]}
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(record, indent=2) + "\n")
     partial.unlink(missing_ok=True)

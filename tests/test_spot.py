@@ -212,3 +212,33 @@ def test_concurrent_fits_of_one_behaviour_model_train_it_once(tmp_path, monkeypa
     assert len(calls) == config.steps  # one fit; the other waited and loaded it
     for a, b in zip(models[0].parameters(), models[1].parameters(), strict=True):
         assert torch.equal(a, b)
+
+
+def test_behaviour_fit_records_its_loss_and_an_interrupted_fit_keeps_the_record(tmp_path,
+                                                                                 monkeypatch):
+    import json
+
+    from spot.behavior import behavior_cache_dir, fit_behavior
+
+    monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path))
+    config = BehaviorConfig(hidden=(5, 5), steps=60)
+    obs, act = torch.randn(50, OBS), torch.rand(50, ACT) * 2 - 1
+    model = tiny_vae(1)
+    original, calls = model.loss, []
+
+    def dies_at_step_45(*args):
+        calls.append(1)
+        if len(calls) == 45:
+            raise KeyboardInterrupt
+        return original(*args)
+
+    model.loss = dies_at_step_45
+    with pytest.raises(KeyboardInterrupt):
+        fit_behavior(model, obs, act, config, 0, {"dataset": "x"}, False, checkpoint_every=20)
+    fit_behavior(tiny_vae(1), obs, act, config, 0, {"dataset": "x"}, False, checkpoint_every=20)
+    (record,) = [json.loads(p.read_text()) for p in behavior_cache_dir().glob("*.json")]
+    assert record["dataset"] == "x"
+    history = record["loss_history"]
+    assert [h["step"] for h in history] == [20, 40, 60]
+    assert all(len(h["loss"]) == 1 for h in history)  # one value per member
+    assert history[-1]["loss"][0] < history[0]["loss"][0]
