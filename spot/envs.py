@@ -8,11 +8,23 @@ are D4RL-style, not numerically identical to published v2 numbers.
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass
 
 import gymnasium as gym
+import mujoco
 
 from spot.errors import SpotError
+
+
+def _mujoco_warning(message: str) -> None:
+    warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+
+# MuJoCo prints its warnings straight to the terminal, so gymnasium's HalfCheetah model (its
+# deprecated 'settotalmass') would print one into the progress output at every environment
+# made; as Python warnings they show once per process and can be filtered.
+mujoco.set_mju_user_warning(_mujoco_warning)
 
 
 @dataclass(frozen=True)
