@@ -210,3 +210,23 @@ def test_an_unfinished_run_shows_its_progress_but_no_score(tiny_spec):
     assert row["reason"] == "unfinished: step 100 of 200, last evaluation 12.5"
     assert row["score"] != row["score"]  # NaN: progress is never counted as a result
     assert "unfinished: step 100 of 200" in (build_report(spec, "smoke") / "report.md").read_text()
+
+
+def test_a_diverged_run_is_reported_as_diverged_not_scored(tiny_spec):
+    from spot.report import build_report, collect
+
+    spec = load_spec(str(tiny_spec))
+    cell = expand(spec, spec.profile("smoke"))[0]
+    cell.run_dir.mkdir(parents=True)
+    member = {"member": 0, "seed": 0, "diverged": True, "diverged_at": 1500,
+              "final_score": 0.5, "last10_score": 0.9}
+    (cell.run_dir / "result.json").write_text(json.dumps({
+        "status": "diverged", "members": [member], "normalized_score": None,
+        "behavior_score": 2.0, "data_source": "zoo (gymnasium v5, D4RL recipe)"}))
+    frame = collect(spec, "smoke")
+    row = frame[frame["run_dir"] == str(cell.run_dir)].iloc[0]
+    assert row["reason"] == "diverged at step 1,500"
+    assert row["score"] != row["score"]  # NaN: a diverged run has no final score
+    markdown = (build_report(spec, "smoke") / "report.md").read_text()
+    assert "diverged at step 1,500" in markdown
+    assert "0.9 ± 0.0 (1 seed, 1 diverged)" in markdown

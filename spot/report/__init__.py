@@ -41,7 +41,7 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
                         "processor": _machine_line(result.get("machine", {}))}
                 if result["status"] == "diverged":
                     steps = [m["diverged_at"] for m in result["members"] if m["diverged"]]
-                    row["reason"] = f"diverged at step {min(steps)}"
+                    row["reason"] = f"diverged at step {min(steps):,}"
             elif failed_path.is_file():
                 row["reason"] = json.loads(failed_path.read_text())["reason"]
             else:
@@ -135,9 +135,11 @@ def late_table(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
         for (dataset, method), runs in finished.groupby(["dataset", "method"]):
             values = runs["last10"].dropna()
             if len(values):
+                diverged = int((runs["status"] == "diverged").sum())
                 table.loc[dataset, labels[method]] = (
                     f"{values.mean():.1f} ± {values.std(ddof=0):.1f} ({len(values)} "
-                    f"seed{'' if len(values) == 1 else 's'})")
+                    f"seed{'' if len(values) == 1 else 's'}"
+                    f"{f', {diverged} diverged' if diverged else ''})")
     table.index.name = "dataset"
     return table.dropna(how="all").fillna("—")
 
