@@ -230,3 +230,16 @@ def test_a_diverged_run_is_reported_as_diverged_not_scored(tiny_spec):
     markdown = (build_report(spec, "smoke") / "report.md").read_text()
     assert "diverged at step 1,500" in markdown
     assert "0.9 ± 0.0 (1 seed, 1 diverged)" in markdown
+
+
+def test_rows_without_finished_runs_show_the_zoo_datasets_behaviour_level(tiny_spec):
+    from spot.data.zoo import read_manifest
+    from spot.report import collect
+
+    frame = collect(load_spec("spot_td3bc"), "quick")  # no runs in this test's runs dir
+    assert frame["score"].isna().all()
+    levels = frame.groupby("dataset")["behavior_score"].first()
+    assert levels["hopper-medium"] == read_manifest()["datasets"]["zoo/hopper-medium"][
+        "normalized_score"]
+    small = collect(load_spec(str(tiny_spec)), "smoke")  # 2000-row data: not the manifest's
+    assert small["behavior_score"].isna().all()

@@ -25,7 +25,8 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
     rows = []
     for cell in expand(spec, spec.profile(profile_name)):
         row = {"method": cell.method.key, "dataset": cell.dataset, "seed": cell.seed,
-               "status": cell.status, "score": np.nan, "reason": cell.skipped}
+               "status": cell.status, "score": np.nan, "reason": cell.skipped,
+               "behavior_score": _zoo_behavior_level(cell.config)}
         if cell.run_dir is not None and not cell.skipped:
             row["run_dir"] = str(cell.run_dir)
             result_path, failed_path = cell.run_dir / "result.json", cell.run_dir / "failed.json"
@@ -33,7 +34,8 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
                 result = json.loads(result_path.read_text())
                 row |= {"score": result["normalized_score"] if result["normalized_score"]
                         is not None else np.nan, "data_source": result["data_source"],
-                        "behavior_score": result.get("behavior_score"),
+                        "behavior_score": result.get("behavior_score",
+                                                     row["behavior_score"]),
                         "last10": float(np.mean([m["last10_score"] for m in result["members"]
                                                  if m.get("last10_score") is not None]
                                                 or [np.nan])),
@@ -48,6 +50,18 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
                 row["reason"] = _progress(cell.run_dir, cell.config)
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _zoo_behavior_level(config: dict | None) -> float | None:
+    """A full-size zoo dataset's behaviour level from the manifest, so that rows whose runs
+    have not finished yet show it too (a finished run's result records its data's own)."""
+    from spot.data.zoo import FULL_SIZE, read_manifest
+
+    train = (config or {}).get("train", {})
+    if "dataset" not in train or train.get("dataset_size") not in (None, FULL_SIZE):
+        return None
+    stats = read_manifest()["datasets"].get(train["dataset"], {})
+    return stats.get("normalized_score")
 
 
 def evaluation_scores(run_dir: Path) -> pd.Series | None:
