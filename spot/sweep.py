@@ -284,10 +284,34 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
         return {"status": "failed", "reason": reason}
 
 
+def _steps_logged(cell: Cell) -> int:
+    """The last gradient step a cell's run has logged (0 before its first log line)."""
+    metrics = cell.run_dir / "metrics.csv"
+    if not metrics.is_file():
+        return 0
+    lines = metrics.read_bytes().splitlines()
+    try:
+        return int(lines[-1].split(b",")[0]) if len(lines) > 1 else 0
+    except ValueError:
+        return 0
+
+
+def _eta(goal: int, at_start: int, now: int, elapsed_s: float) -> str:
+    """Time left at the rate of the steps trained since the start, or '?' before any."""
+    if now <= at_start or elapsed_s <= 0:
+        return "?"
+    minutes = (goal - now) / ((now - at_start) / elapsed_s) / 60
+    return f"{minutes:.0f} min" if minutes < 120 else f"{minutes / 60:.1f} h"
+
+
 def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
-             stream=None, threads: int | None = None) -> dict[str, int]:
+             stream=None, threads: int | None = None,
+             heartbeat_s: float = 600.0) -> dict[str, int]:
     """Train every runnable cell that has no result yet; report progress over the grid (to
-    ``stream``, standard error by default)."""
+    ``stream``, standard error by default) when a run starts or ends, and every
+    ``heartbeat_s`` seconds while parallel runs train. The ETA extrapolates the gradient steps
+    trained so far in this invocation (behaviour-model fits and evaluations included in the
+    time, not in the steps)."""
     stream = stream or sys.stderr
     todo = [c for c in cells if c.status in ("pending", "interrupted", "failed")]
     for cell in todo:
@@ -295,19 +319,23 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     total = len([c for c in cells if not c.skipped])
     counts = {"done": total - len(todo), "running": 0, "failed": 0}
     started = time.monotonic()
-    finished_here = 0
+    goal = sum(c.config["train"]["steps"] for c in todo)
+    ended: set[int] = set()  # indices into todo of the runs that ended here
+
+    def steps_now() -> int:
+        return sum(c.config["train"]["steps"] if i in ended else _steps_logged(c)
+                   for i, c in enumerate(todo))
+
+    at_start = steps_now()
 
     def show(last: Cell | None = None, outcome: str = ""):
-        remaining = len(todo) - finished_here
-        rate = (time.monotonic() - started) / finished_here if finished_here else None
-        eta = f"{rate * remaining / 60:.0f} min" if rate is not None else "?"
+        eta = _eta(goal, at_start, steps_now(), time.monotonic() - started)
         where = f" | {last.method.key} {last.dataset} s{last.seed}: {outcome}" if last else ""
         print(f"[grid] {counts['done']}/{total} done, {counts['running']} running, "
               f"{counts['failed']} failed, ETA {eta}{where}", file=stream, flush=True)
 
     def finish(cell: Cell, result: dict):
-        nonlocal finished_here
-        finished_here += 1
+        ended.add(next(i for i, c in enumerate(todo) if c is cell))
         counts["running"] -= 1
         if result["status"] == "failed":
             counts["failed"] += 1
@@ -332,7 +360,9 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
                 pending[pool.submit(_train_cell, cell.config, str(cell.run_dir), threads)] = cell
                 counts["running"] = min(len(pending), jobs)
             while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                done, _ = wait(pending, timeout=heartbeat_s, return_when=FIRST_COMPLETED)
+                if not done:
+                    show()  # a line now and then while long runs train
                 for future in done:
                     finish(pending.pop(future), future.result())
                     counts["running"] = min(len(pending), jobs)

@@ -243,3 +243,34 @@ def test_rows_without_finished_runs_show_the_zoo_datasets_behaviour_level(tiny_s
         "normalized_score"]
     small = collect(load_spec(str(tiny_spec)), "smoke")  # 2000-row data: not the manifest's
     assert small["behavior_score"].isna().all()
+
+
+def test_grid_eta_extrapolates_the_steps_trained_since_the_start(tiny_spec):
+    from spot.sweep import _eta, _steps_logged
+
+    assert _eta(goal=1000, at_start=100, now=100, elapsed_s=30) == "?"
+    assert _eta(goal=1000, at_start=100, now=300, elapsed_s=60) == "4 min"  # 700 at 200/min
+    assert _eta(goal=10_000_000, at_start=0, now=1000, elapsed_s=60) == "166.7 h"
+    spec = load_spec(str(tiny_spec))
+    cell = expand(spec, spec.profile("smoke"))[0]
+    assert _steps_logged(cell) == 0
+    cell.run_dir.mkdir(parents=True)
+    (cell.run_dir / "metrics.csv").write_text("step,member,critic_loss\n50,0,1.0\n100,0,0.9\n")
+    assert _steps_logged(cell) == 100
+
+
+def test_process_executor_trains_the_grid_in_parallel_and_reports_as_it_goes(tiny_spec):
+    import io
+
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    stream = io.StringIO()
+    counts = sweep.run_grid(expand(spec, spec.profile("smoke")), executor="process", jobs=2,
+                            stream=stream, threads=1, heartbeat_s=0.5)
+    assert counts == {"done": 4, "running": 0, "failed": 0}
+    lines = stream.getvalue().splitlines()
+    assert lines[0].startswith("[grid] 0/4 done")
+    assert sum(": finished, score" in line for line in lines) == 4
+    assert lines[-1].startswith("[grid] 4/4 done, 0 running") and "ETA 0 min" in lines[-1]
+    assert any(" | " not in line for line in lines[1:])  # heartbeats between the events
