@@ -136,6 +136,18 @@ def test_spot_td3bc_spec_expands_every_profile():
     assert {c.config["train"]["steps"] for c in quick} == {100_000}
 
 
+def test_spot_lambda_spec_shares_its_released_lambda_runs_with_spot_td3bc():
+    spec, other = load_spec("spot_lambda"), load_spec("spot_td3bc")
+    for profile in ("smoke", "quick", "paper"):
+        cells = expand(spec, spec.profile(profile))
+        assert len(cells) == 3 * len(spec.profile(profile).seeds)
+    quick = expand(spec, spec.profile("quick"))
+    assert {c.config["agent"]["lam"] for c in quick} == {0.2, 0.5, 1.0}
+    shared = {c.run_dir for c in expand(other, other.profile("quick"))
+              if c.method.key == "spot" and c.dataset == "walker2d-medium"}
+    assert {c.run_dir for c in quick if c.method.key == "released"} == shared
+
+
 def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
     assert main(["reproduce", str(tiny_spec), "--profile", "smoke"]) == 0
     out = tiny_spec.parent / "reports" / "tiny" / "smoke"
