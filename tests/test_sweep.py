@@ -156,6 +156,7 @@ def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
                      "not run: no AntMaze data", "4 finished", "± ", "commit",
                      "mean of its last 10 evaluations"):
         assert expected in markdown, expected
+    assert "paper" not in markdown  # the tiny spec has no paper values to compare with
     assert (out / "figure.png").stat().st_size > 1000
     assert (out / "curves.png").stat().st_size > 1000 and "(curves.png)" in markdown
     assert (out / "report.pdf").read_bytes().startswith(b"%PDF")
@@ -286,3 +287,12 @@ def test_process_executor_trains_the_grid_in_parallel_and_reports_as_it_goes(tin
     assert sum(": finished, score" in line for line in lines) == 4
     assert lines[-1].startswith("[grid] 4/4 done, 0 running") and "ETA 0 min" in lines[-1]
     assert any(" | " not in line for line in lines[1:])  # heartbeats between the events
+
+
+def test_a_report_with_paper_values_names_the_papers_seeds_and_file(tiny_spec):
+    from spot.report import build_report
+
+    markdown = (build_report(load_spec("spot_td3bc"), "quick") / "report.md").read_text()
+    assert "| seeds | 0, 1 (2; the paper used 5) |" in markdown
+    assert "below it the paper's value and the difference" in markdown
+    assert "and\n`reproductions/paper/table7_ablation.csv`." in markdown

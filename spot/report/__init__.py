@@ -174,10 +174,11 @@ def score_table(spec: Spec, frame: pd.DataFrame, summary: pd.DataFrame) -> pd.Da
         done = rows.dropna(subset=["mean"])
         if len(done):
             paper = done["paper_mean"].sum(min_count=1)
-            totals[labels[method.key]] = (f"{done['mean'].sum():.1f} over {len(done)} rows"
+            totals[labels[method.key]] = (f"{done['mean'].sum():.1f} over {len(done)} "
+                                          f"row{'' if len(done) == 1 else 's'}"
                                           + (f"<br>paper {paper:.1f} on the same rows"
                                              if pd.notna(paper) else ""))
-    if totals:
+    if totals and len(spec.datasets) > 1:
         table.loc["total"] = {"data (behaviour)": ""} | totals
     table.index.name = "dataset"
     return table.fillna("—")
@@ -292,7 +293,14 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     finished = frame.get("finished_at", pd.Series(dtype=str)).dropna()
     context = {
         "name": spec.name, "title": spec.title, "description": spec.description.strip(),
-        "profile": profile, "paper_seeds": spec.paper.get("seeds", "?"),
+        "profile": profile,
+        "seeds": f"{', '.join(map(str, profile.seeds))} ({len(profile.seeds)}"
+                 + (f"; the paper used {spec.paper['seeds']})" if "seeds" in spec.paper
+                    else ")"),
+        "cell_note": "Each cell: the reproduction's D4RL-normalised score at the last "
+                     "evaluation, mean ± std over seeds"
+                     + ("; below it the paper's value and the difference (reproduction − "
+                        "paper)." if spec.paper else "."),
         "data_sources": _joined(frame.get("data_source", [])) + f" (`{profile.data}`"
         + (f", {profile.size:,} rows" if profile.size else "") + ")",
         "counts": ", ".join(f"{n} {status}" for status, n in sorted(counts.items())),
@@ -300,19 +308,21 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "commits": _joined(frame.get("commit", [])),
         "finished": f"{finished.min()} to {finished.max()}" if len(finished) else "none yet",
         "data_note": ("Zoo data is generated locally on gymnasium v5 with D4RL's recipe: it is "
-                      "not D4RL, so differences from the paper mix the method and the data."
+                      "not D4RL" + (", so differences from the paper mix the method and the "
+                                    "data." if spec.paper else ".")
                       if profile.data.startswith("zoo/") else ""),
         "table": table.to_markdown(), "figure": figure,
         "late_table": late.to_markdown() if len(late) else "",
         "late_note": f"The same finished runs, each scored by the mean of its last 10 "
                      f"evaluations (its last {10 * profile.eval_every:,} steps), mean ± std "
                      f"over seeds: less at the mercy of one evaluation than the table above.",
-        "figure_caption": f"{spec.title}: reproduction (bars, ± std over seeds) and paper "
-                          f"(black ticks), profile {profile.name}",
+        "figure_caption": f"{spec.title}: reproduction (bars, ± std over seeds)"
+                          + (" and paper (black ticks)" if spec.paper else "")
+                          + f", profile {profile.name}",
         "curves": curves,
         "curves_caption": "Evaluation score during training: mean over seeds (line), the "
                           "range of the seeds (band), the data's behaviour level (dashed)",
-        "problems": problems, "paper_file": spec.paper.get("file", "—"),
+        "problems": problems, "paper_file": spec.paper.get("file"),
     }
     markdown = TEMPLATES.get_template("report.md.j2").render(**context)
     (out / "report.md").write_text(markdown)

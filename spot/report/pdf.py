@@ -43,8 +43,7 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
     profile = context["profile"]
     provenance = [
         ("profile", f"{profile.name}: {profile.description}"),
-        ("seeds", f"{', '.join(map(str, profile.seeds))} (the paper used "
-                  f"{context['paper_seeds']})"),
+        ("seeds", context["seeds"]),
         ("gradient steps", f"{profile.steps:,} per run, evaluation every "
                            f"{profile.eval_every:,} steps over {profile.eval_episodes} episodes"),
         ("data source", context["data_sources"]), ("runs", context["counts"]),
@@ -56,9 +55,8 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
              Table([[Paragraph(_inline(k), small), Paragraph(_inline(v), small)]
                     for k, v in provenance], colWidths=[3 * cm, 22 * cm]),
              Spacer(1, 6),
-             Paragraph("Each cell: the D4RL-normalised score at the last evaluation, mean ± std "
-                       "over seeds; below it the paper's value and the difference. "
-                       + _inline(context["data_note"]), small), Spacer(1, 6)]
+             Paragraph(_inline(context["cell_note"] + " " + context["data_note"]), small),
+             Spacer(1, 6)]
     story += [_grid(table, small), Spacer(1, 8)]
     if late is not None and len(late):
         story += [Paragraph(_inline(context["late_note"]), small), Spacer(1, 4),
