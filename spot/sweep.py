@@ -286,7 +286,7 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
 
 def _steps_logged(cell: Cell) -> int:
     """The last gradient step a cell's run has logged (0 before its first log line)."""
-    metrics = cell.run_dir / "metrics.csv"
+    metrics = RunDir(cell.run_dir).metrics_path
     if not metrics.is_file():
         return 0
     lines = metrics.read_bytes().splitlines()
@@ -320,11 +320,11 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     counts = {"done": total - len(todo), "running": 0, "failed": 0}
     started = time.monotonic()
     goal = sum(c.config["train"]["steps"] for c in todo)
-    ended: set[int] = set()  # indices into todo of the runs that ended here
+    ended: set[int] = set()  # id() of the cells whose runs ended here
 
     def steps_now() -> int:
-        return sum(c.config["train"]["steps"] if i in ended else _steps_logged(c)
-                   for i, c in enumerate(todo))
+        return sum(c.config["train"]["steps"] if id(c) in ended else _steps_logged(c)
+                   for c in todo)
 
     at_start = steps_now()
 
@@ -335,7 +335,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
               f"{counts['failed']} failed, ETA {eta}{where}", file=stream, flush=True)
 
     def finish(cell: Cell, result: dict):
-        ended.add(next(i for i, c in enumerate(todo) if c is cell))
+        ended.add(id(cell))
         counts["running"] -= 1
         if result["status"] == "failed":
             counts["failed"] += 1

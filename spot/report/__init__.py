@@ -13,6 +13,7 @@ import jinja2
 import numpy as np
 import pandas as pd
 
+from spot.runs import RunDir
 from spot.sweep import REPRODUCTIONS, Spec, expand
 
 TEMPLATES = jinja2.Environment(
@@ -22,11 +23,14 @@ TEMPLATES = jinja2.Environment(
 
 def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
     """One row per cell: method, dataset, seed, status, score, and what the run recorded."""
+    from spot.data.zoo import read_manifest
+
+    zoo_stats = read_manifest().get("datasets", {})
     rows = []
     for cell in expand(spec, spec.profile(profile_name)):
         row = {"method": cell.method.key, "dataset": cell.dataset, "seed": cell.seed,
                "status": cell.status, "score": np.nan, "reason": cell.skipped,
-               "behavior_score": _zoo_behavior_level(cell.config)}
+               "behavior_score": _zoo_behavior_level(cell.config, zoo_stats)}
         if cell.run_dir is not None and not cell.skipped:
             row["run_dir"] = str(cell.run_dir)
             result_path, failed_path = cell.run_dir / "result.json", cell.run_dir / "failed.json"
@@ -52,22 +56,22 @@ def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _zoo_behavior_level(config: dict | None) -> float | None:
-    """A full-size zoo dataset's behaviour level from the manifest, so that rows whose runs
-    have not finished yet show it too (a finished run's result records its data's own)."""
-    from spot.data.zoo import FULL_SIZE, read_manifest
+def _zoo_behavior_level(config: dict | None, zoo_stats: dict) -> float | None:
+    """A full-size zoo dataset's behaviour level from the manifest's ``zoo_stats``, so that
+    rows whose runs have not finished yet show it too (a finished run's result records its
+    data's own)."""
+    from spot.data.zoo import FULL_SIZE
 
     train = (config or {}).get("train", {})
     if "dataset" not in train or train.get("dataset_size") not in (None, FULL_SIZE):
         return None
-    stats = read_manifest()["datasets"].get(train["dataset"], {})
-    return stats.get("normalized_score")
+    return zoo_stats.get(train["dataset"], {}).get("normalized_score")
 
 
 def evaluation_scores(run_dir: Path) -> pd.Series | None:
     """A run's evaluation scores by gradient step (the mean over its members), from its
     metrics.csv; None when it has no evaluation yet."""
-    metrics_path = Path(run_dir) / "metrics.csv"
+    metrics_path = RunDir(run_dir).metrics_path
     if not metrics_path.is_file():
         return None
     frame = pd.read_csv(metrics_path)
