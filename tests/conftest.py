@@ -70,7 +70,7 @@ def write_minari_dir(directory: Path, episodes, env_id="Hopper-v5") -> Path:
         "action_space": json.dumps({"type": "Box", "dtype": "float32", "shape": [3],
                                     "low": [-1.0] * 3, "high": [1.0] * 3}),
     }
-    (directory / "metadata.json").write_text(json.dumps(metadata))
+    (directory / "data" / "metadata.json").write_text(json.dumps(metadata))
     return directory
 
 

@@ -1,6 +1,8 @@
 """Loaders: D4RL's qlearning_dataset semantics exactly, Minari, names, scores, bad files."""
 from __future__ import annotations
 
+import json
+
 import h5py
 import numpy as np
 import pytest
@@ -212,3 +214,268 @@ def test_datasets_info_reports_returns(capsys):
     assert info["rows"] == 3000 and info["episodes"] > 10
     assert info["source"] == "zoo (gymnasium v5, D4RL recipe)"
     assert -5 < info["normalized_score"] < 10  # a random Hopper policy scores about 1
+
+
+# --- Real file layouts: D4RL file names, dtypes and keys; Minari's data/ directory -------------
+
+def write_real_minari(directory, episodes, env_id="Hopper-v5", act_dim=3, **extra_metadata):
+    """A dataset as Minari writes it: data/metadata.json beside data/main_data.hdf5, spaces and
+    env spec as JSON strings, an infos group per episode, Dict observations as subgroups."""
+    (directory / "data").mkdir(parents=True)
+    with h5py.File(directory / "data" / "main_data.hdf5", "w") as handle:
+        for i, episode in enumerate(episodes):
+            group = handle.create_group(f"episode_{i}")
+            steps = len(episode["rewards"])
+            group.attrs.update({"id": i, "total_steps": steps, "seed": 123 + i})
+            for key, value in episode.items():
+                if isinstance(value, dict):
+                    for sub, array in value.items():
+                        group.create_dataset(f"{key}/{sub}", data=array)
+                else:
+                    group.create_dataset(key, data=value)
+            group.create_dataset("infos/success", data=np.zeros(steps, bool))
+    metadata = {
+        "dataset_id": str(directory.name), "total_episodes": len(episodes),
+        "total_steps": sum(len(e["rewards"]) for e in episodes), "data_format": "hdf5",
+        "env_spec": json.dumps({"id": env_id, "max_episode_steps": 1000}),
+        "action_space": json.dumps({"type": "Box", "dtype": "float32", "shape": [act_dim],
+                                    "low": [-1.0] * act_dim, "high": [1.0] * act_dim}),
+        "minari_version": ">=0.5", **extra_metadata,
+    }
+    (directory / "data" / "metadata.json").write_text(json.dumps(metadata))
+    return directory
+
+
+def test_minari_real_layout_by_id_path_and_latest_version(tmp_path, monkeypatch):
+    rng = np.random.default_rng(2)
+    episodes = [minari_episode(15, True, rng), minari_episode(1000, False, rng)]
+    root = tmp_path / "minari"
+    v0 = write_real_minari(root / "mujoco" / "hopper" / "medium-v0", episodes)
+    write_real_minari(root / "mujoco" / "hopper" / "medium-v1", episodes[:1],
+                      ref_min_score=-5.0, ref_max_score=3500.0)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    by_id = data.load("minari:mujoco/hopper/medium-v0", view="transitions")
+    assert by_id.source == "minari" and len(by_id) == 1015 and by_id.env_name == "Hopper-v5"
+    assert by_id.timeouts[-1] == 1 and by_id.terminals[14] == 1
+    for path in (v0, v0 / "data"):
+        np.testing.assert_array_equal(data.load(str(path), view="transitions").observations,
+                                      by_id.observations)
+    latest = data.load("minari:mujoco/hopper/medium")
+    assert latest.path == str(root / "mujoco" / "hopper" / "medium-v1")
+    assert (latest.ref_min_score, latest.ref_max_score) == (-5.0, 3500.0)
+    assert latest.metadata["ref_source"] == "metadata"
+
+
+def test_minari_antmaze_dict_observations(tmp_path):
+    rng = np.random.default_rng(3)
+    episodes = []
+    for length in (700, 700):
+        base = minari_episode(length, False, rng)
+        base["observations"] = {
+            "achieved_goal": rng.normal(size=(length + 1, 2)).astype(np.float64),
+            "observation": rng.normal(size=(length + 1, 27)).astype(np.float64),
+            "desired_goal": rng.normal(size=(length + 1, 2)).astype(np.float64),
+        }
+        base["actions"] = rng.uniform(-1, 1, size=(length, 8)).astype(np.float32)
+        episodes.append(base)
+    directory = write_real_minari(tmp_path / "D4RL" / "antmaze" / "umaze-v1", episodes,
+                                  env_id="AntMaze_UMaze-v4", act_dim=8)
+    dataset = data.load(str(directory), view="transitions")
+    assert dataset.family == "antmaze" and dataset.obs_dim == 29
+    assert dataset.observations.dtype == np.float32
+    first = episodes[0]["observations"]
+    np.testing.assert_allclose(dataset.observations[0, :2], first["achieved_goal"][0], rtol=1e-6)
+    np.testing.assert_allclose(dataset.next_observations[699, 2:], first["observation"][700],
+                               rtol=1e-6)
+    # Minari AntMaze returns are not D4RL success rates: no D4RL references without metadata.
+    assert dataset.ref_min_score is None and dataset.metadata["ref_source"] is None
+
+
+def test_minari_unflagged_episode_end_is_a_truncation(tmp_path):
+    rng = np.random.default_rng(4)
+    cut = minari_episode(20, False, rng)
+    cut["truncations"][:] = False
+    directory = write_real_minari(tmp_path / "cut-v0", [cut, minari_episode(10, True, rng)])
+    transitions = data.load(str(directory), view="transitions")
+    assert transitions.timeouts[19] == 1 and transitions.terminals[19] == 0
+    qlearning = data.load(str(directory))
+    assert len(qlearning) == 30 - 2  # the cut row is not joined to the next episode
+
+
+MINARI_MALFORMED = {
+    "observations length": (lambda e: e.update(observations=e["observations"][:-1]),
+                            "key 'observations' has 15 rows, expected 16"),
+    "rewards length": (lambda e: e.update(rewards=e["rewards"][:3]),
+                       "key 'rewards' has 3 rows, 'actions' has 15"),
+    "missing actions": (lambda e: e.pop("actions"), "missing required key 'actions'"),
+}
+
+
+@pytest.mark.parametrize("case", list(MINARI_MALFORMED))
+def test_malformed_minari_is_rejected_with_one_line(tmp_path, capsys, case):
+    change, message = MINARI_MALFORMED[case]
+    rng = np.random.default_rng(5)
+    episodes = [minari_episode(10, True, rng), minari_episode(15, True, rng)]
+    change(episodes[1])
+    directory = write_real_minari(tmp_path / "bad-v0", episodes)
+    with pytest.raises(DatasetError, match="episode_1") as error:
+        data.load(str(directory))
+    assert message in str(error.value)
+    assert main(["datasets", "info", str(directory)]) == 2
+    stderr = capsys.readouterr().err
+    assert stderr.count("\n") == 1 and message in stderr
+
+
+def test_minari_missing_or_incomplete_data(tmp_path, monkeypatch, capsys):
+    rng = np.random.default_rng(6)
+    directory = write_real_minari(tmp_path / "mujoco" / "hopper" / "x-v0",
+                                  [minari_episode(10, True, rng)], total_episodes=3)
+    with pytest.raises(DatasetError, match="1 episodes, but metadata.json says 3"):
+        data.load(str(directory))
+    (directory / "data" / "main_data.hdf5").unlink()
+    with pytest.raises(DatasetError, match="main_data.hdf5: missing"):
+        data.load(str(directory))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    with pytest.raises(DatasetError, match="no Minari dataset at .*medium-v0"):
+        data.load("minari:mujoco/hopper/medium-v0")
+    (tmp_path / "plain").mkdir()
+    assert main(["datasets", "info", str(tmp_path / "plain")]) == 2
+    assert "not a Minari dataset" in capsys.readouterr().err
+    with pytest.raises(DatasetError, match="a Minari main_data.hdf5, not a D4RL file"):
+        write_real_minari(tmp_path / "again-v0", [minari_episode(5, True, rng)])
+        data.load(str(tmp_path / "again-v0" / "data" / "main_data.hdf5"))
+    with pytest.raises(DatasetError, match="no such file or directory"):
+        data.load(str(tmp_path / "missing.hdf5"))
+
+
+V2_FILES = {
+    "hopper-medium-replay-v2": "hopper_medium_replay-v2.hdf5",
+    "halfcheetah-expert-v2": "halfcheetah_expert-v2.hdf5",
+    "walker2d-medium-expert-v2": "walker2d_medium_expert-v2.hdf5",
+    "hopper-full-replay-v2": "hopper_full_replay-v2.hdf5",
+    "walker2d-medium-replay-v0": "walker_mixed.hdf5",
+    "antmaze-umaze-v2": "Ant_maze_u-maze_noisy_multistart_False_multigoal_False_sparse_fixed.hdf5",
+    "antmaze-umaze-diverse-v2":
+        "Ant_maze_u-maze_noisy_multistart_True_multigoal_True_sparse_fixed.hdf5",
+    "antmaze-medium-play-v2":
+        "Ant_maze_big-maze_noisy_multistart_True_multigoal_False_sparse_fixed.hdf5",
+    "antmaze-medium-diverse-v2":
+        "Ant_maze_big-maze_noisy_multistart_True_multigoal_True_sparse_fixed.hdf5",
+    "antmaze-large-play-v2":
+        "Ant_maze_hardest-maze_noisy_multistart_True_multigoal_False_sparse_fixed.hdf5",
+    "antmaze-large-diverse-v2":
+        "Ant_maze_hardest-maze_noisy_multistart_True_multigoal_True_sparse_fixed.hdf5",
+}
+
+
+def test_d4rl_file_names_for_every_v2_id():
+    from pathlib import Path
+
+    from spot.data.d4rl import d4rl_file_name, name_from_file
+
+    for env in ("halfcheetah", "hopper", "walker2d", "ant"):
+        for level in ("random", "medium", "expert", "medium-replay", "full-replay",
+                      "medium-expert"):
+            name = f"{env}-{level}-v2"
+            assert d4rl_file_name(name) == f"{env}_{level.replace('-', '_')}-v2.hdf5"
+            assert name_from_file(Path(d4rl_file_name(name))) == name
+    for name, file_name in V2_FILES.items():
+        assert d4rl_file_name(name) == file_name
+        assert name_from_file(Path("/x") / file_name) == name
+    assert d4rl_file_name("hopper-medum-v2") is None
+
+
+@pytest.mark.parametrize("family,refs", [("halfcheetah", (-280.178953, 12135.0)),
+                                         ("hopper", (-20.272305, 3234.3)),
+                                         ("walker2d", (1.629008, 4592.3)),
+                                         ("ant", (-325.6, 3879.7)), ("antmaze", (0.0, 1.0))])
+def test_d4rl_reference_scores(family, refs):
+    from spot.data.scores import D4RL_REF_SCORES
+
+    assert D4RL_REF_SCORES[family] == refs
+
+
+def test_antmaze_style_file_float64_float_terminals_no_next_obs(tmp_path, monkeypatch):
+    """AntMaze v2: 29-dim float64-or-float32 obs, float 0/1 terminals inside episodes,
+    infos/goal, no next_observations; found in $D4RL_DATASET_DIR by its id."""
+    rows = episodes_to_rows([1001, 1001, 300], ["timeout", "timeout", "cut"], obs_dim=29,
+                            act_dim=8)
+    del rows["next_observations"]
+    rows["observations"] = rows["observations"].astype(np.float64)
+    rows["rewards"] = np.zeros(len(rows["rewards"]), np.float32)
+    rows["rewards"][[50, 51, 1500]] = 1.0
+    rows["terminals"] = rows["rewards"].copy()  # relabelled: float 0/1, episodes go on
+    rows["infos/goal"] = np.zeros((len(rows["rewards"]), 2))
+    file_name = V2_FILES["antmaze-umaze-v2"]
+    write_d4rl_file(tmp_path / file_name, rows)
+    monkeypatch.setenv("D4RL_DATASET_DIR", str(tmp_path))
+    dataset = data.load("antmaze-umaze-v2")
+    expected = reference_qlearning_dataset(rows)
+    for key, value in expected.items():
+        np.testing.assert_array_equal(getattr(dataset, key), value.astype(np.float32))
+    assert dataset.observations.dtype == np.float32 and dataset.family == "antmaze"
+    assert (dataset.ref_min_score, dataset.ref_max_score) == (0.0, 1.0)
+    transitions = data.load(str(tmp_path / file_name), view="transitions")
+    assert transitions.name == "antmaze-umaze-v2"
+    assert len(transitions) == len(rows["rewards"]) - 2 - 1  # two timeouts, the last row
+    np.testing.assert_array_equal(transitions.next_observations[0], rows["observations"][1]
+                                  .astype(np.float32))
+
+
+def test_file_without_timeouts_keeps_episodes_apart_outside_qlearning(tmp_path):
+    """Old v0 files have no timeouts: qlearning keeps D4RL's counter, the other uses infer."""
+    rows = episodes_to_rows([1000, 1000, 1000, 500], ["timeout"] * 3 + ["cut"], obs_dim=17,
+                            act_dim=6)
+    del rows["next_observations"]
+    timeouts = rows.pop("timeouts")
+    path = write_d4rl_file(tmp_path / "halfcheetah_medium.hdf5", rows)
+    dataset = data.load(str(path), view="transitions")
+    assert dataset.name == "halfcheetah-medium-v0" and dataset.metadata["timeouts_inferred"]
+    np.testing.assert_array_equal(dataset.timeouts, timeouts[np.append(~timeouts[:-1], False)])
+    assert len(dataset) == 3500 - 3 - 1
+    rewards = rows["rewards"].astype(np.float64)
+    np.testing.assert_allclose(dataset.episode_returns,
+                               [rewards[i:i + 1000].sum() for i in (0, 1000, 2000)])
+    qlearning = data.load(str(path))
+    expected = reference_qlearning_dataset(rows)
+    np.testing.assert_array_equal(qlearning.observations, expected["observations"])
+
+
+def test_float64_fields_and_bool_terminals_load_as_float32(tmp_path, d4rl_rows):
+    rows = {key: value.astype(np.float64) if value.dtype.kind == "f" else value
+            for key, value in d4rl_rows.items()}
+    rows["rewards"] = rows["rewards"][:, None]
+    dataset = data.load(str(write_d4rl_file(tmp_path / "hopper_medium-v2.hdf5", rows)))
+    reference = data.load(str(write_d4rl_file(tmp_path / "hopper_expert-v2.hdf5", d4rl_rows)))
+    for key in ("observations", "actions", "rewards", "next_observations", "terminals"):
+        assert getattr(dataset, key).dtype == np.float32
+        np.testing.assert_array_equal(getattr(dataset, key), getattr(reference, key))
+
+
+def test_missing_actions_names_the_file(tmp_path, d4rl_rows, capsys):
+    path = write_d4rl_file(tmp_path / "hopper_medium-v2.hdf5", d4rl_rows, drop=("actions",))
+    assert main(["datasets", "info", str(path)]) == 2
+    stderr = capsys.readouterr().err
+    assert stderr == f"spot: error: {path}: missing required key 'actions'\n"
+
+
+def test_damaged_hdf5_never_escapes_as_a_traceback(tmp_path, capsys):
+    """Garbled object headers make h5py raise RuntimeError, KeyError or OSError."""
+    rows = episodes_to_rows([30, 100, 12], ["terminal", "timeout", "cut"])
+    good = write_d4rl_file(tmp_path / "good.hdf5", rows).read_bytes()
+    rng = np.random.default_rng(0)
+    rejected = 0
+    for start in range(0, 6000, 37):
+        damaged = bytearray(good)
+        damaged[start:start + 24] = rng.integers(0, 256, 24, dtype=np.uint8).tobytes()
+        path = tmp_path / "hopper_medium-v2.hdf5"
+        path.write_bytes(bytes(damaged))
+        try:
+            data.load(str(path))
+        except DatasetError as error:
+            assert str(path) in str(error) and "\n" not in str(error)
+            rejected += 1
+    assert rejected > 10
+    path.write_bytes(good[: len(good) // 2])
+    assert main(["datasets", "info", str(path)]) == 2
+    assert "not a readable HDF5 file (" in capsys.readouterr().err

@@ -8,10 +8,18 @@
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
-from spot.data.d4rl import find_d4rl_file, name_from_file, read_d4rl_hdf5
-from spot.data.dataset import VIEWS, Dataset, episode_returns, make_view, validate_rows
+from spot.data.d4rl import find_d4rl_file, max_episode_steps_of, name_from_file, read_d4rl_hdf5
+from spot.data.dataset import (
+    VIEWS,
+    Dataset,
+    episode_returns,
+    make_view,
+    validate_rows,
+    with_timeouts,
+)
 from spot.data.minari import (
     action_bound_of,
     env_id_of,
@@ -19,6 +27,7 @@ from spot.data.minari import (
     is_minari_dir,
     read_minari,
 )
+from spot.data.minari import max_episode_steps_of as minari_max_episode_steps
 from spot.data.scores import D4RL_REF_SCORES, normalized_score
 from spot.data.zoo import ensure_zoo
 from spot.envs import ENVS, family_of
@@ -49,11 +58,16 @@ def _read(source: str, size: int | None, progress: bool):
         name = metadata.get("dataset_id") or name_from_file(path)
         return rows, metadata, name, path, kind
     if path.is_dir():
-        raise DatasetError(f"{source}: a directory without metadata.json, not a Minari dataset")
+        raise DatasetError(f"{source}: a directory but not a Minari dataset (no "
+                           "data/metadata.json); pass a D4RL .hdf5 file or a Minari dataset's "
+                           "directory")
     found = find_d4rl_file(source)
     if found is not None:
         rows, metadata = read_d4rl_hdf5(found)
         return rows, metadata, source, found, "d4rl"
+    if path.suffix in (".hdf5", ".h5") or "/" in source or os.sep in source:
+        hint = "" if path.suffix in (".hdf5", ".h5") else " (a Minari id needs the minari: prefix)"
+        raise DatasetError(f"{source}: no such file or directory{hint}")
     raise DatasetError(f"unknown dataset {source!r}: not a file, a Minari directory, a D4RL name "
                        "(hopper-medium-v2), a minari: id or a zoo/ id (zoo/hopper-random)")
 
@@ -77,11 +91,21 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
                          act_dim=info and info.act_dim, action_bound=action_bound)
     ref_min, ref_max = metadata.get("ref_min_score"), metadata.get("ref_max_score")
     if ref_min is None or ref_max is None:
-        ref_min, ref_max = D4RL_REF_SCORES.get(family, (None, None))
+        if kind == "minari" and family == "antmaze":
+            # Minari's AntMaze returns count steps near the goal, not D4RL's 0/1 success.
+            ref_min = ref_max = None
+        else:
+            ref_min, ref_max = D4RL_REF_SCORES.get(family, (None, None))
         ref_source = "d4rl" if ref_min is not None else None
     else:
         ref_source = "metadata"
-    transitions = make_view(rows, view, info.max_episode_steps if info else 1000)
+    max_episode_steps = (info.max_episode_steps if info else None) \
+        or minari_max_episode_steps(metadata) or max_episode_steps_of(name)
+    # The qlearning view follows D4RL exactly (its own counter when a file has no timeouts);
+    # the transitions view and the returns use the time-limit ends inferred from the file.
+    episode_rows = with_timeouts(rows, max_episode_steps)
+    transitions = make_view(rows if view == "qlearning" else episode_rows, view,
+                            max_episode_steps)
     return Dataset(
         **transitions,
         name=name,
@@ -92,8 +116,8 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
         view=view,
         ref_min_score=None if ref_min is None else float(ref_min),
         ref_max_score=None if ref_max is None else float(ref_max),
-        episode_returns=episode_returns(rows),
+        episode_returns=episode_returns(episode_rows),
         rows=len(rows["observations"]),
         metadata={**{k: v for k, v in metadata.items() if not isinstance(v, dict | list)},
-                  "ref_source": ref_source},
+                  "ref_source": ref_source, "timeouts_inferred": "timeouts" not in rows},
     )

@@ -2,12 +2,12 @@
 
 A D4RL file holds one length-N dataset per key, slash-joined for groups (``infos/qpos``,
 ``metadata/algorithm``). Only the keys training needs are read into memory; scalar
-``metadata/*`` entries are kept as metadata.
+``metadata/*`` entries are kept as metadata. Every other key (``infos/*``, antmaze's
+``infos/goal``, the behaviour policy's weights) is left on disk.
 """
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 
 import h5py
@@ -17,11 +17,19 @@ from spot.data.dataset import Rows
 from spot.errors import DatasetError
 
 ROW_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations")
+# What h5py raises on a damaged file: OSError for unreadable blocks, RuntimeError and KeyError
+# for corrupt object headers and heaps, ValueError/TypeError for unreadable types.
+HDF5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError)
+
+
+def one_line(error: BaseException) -> str:
+    """An exception's text on one line, for a `DatasetError` message."""
+    return " ".join(str(error).split()) or type(error).__name__
 
 
 def _scalar(value):
     if isinstance(value, bytes):
-        return value.decode()
+        return value.decode(errors="replace")
     if isinstance(value, np.generic):
         return value.item()
     return value
@@ -32,25 +40,32 @@ def read_d4rl_hdf5(path: str | Path) -> tuple[Rows, dict]:
     path = str(path)
     try:
         handle = h5py.File(path, "r")
-    except OSError as error:
-        raise DatasetError(f"{path}: not a readable HDF5 file ({error})") from None
+    except HDF5_ERRORS as error:
+        raise DatasetError(f"{path}: not a readable HDF5 file ({one_line(error)})") from None
     rows: Rows = {}
     metadata: dict = {}
-    with handle:
-        for key in ROW_KEYS:
-            if key in handle:
-                node = handle[key]
-                if not isinstance(node, h5py.Dataset):
-                    raise DatasetError(f"{path}: key '{key}' is a group, expected an array")
-                try:
+    key = None
+    try:
+        with handle:
+            if "observations" not in handle and any(name.startswith("episode_")
+                                                    for name in handle):
+                raise DatasetError(f"{path}: a Minari main_data.hdf5, not a D4RL file; pass "
+                                   "the Minari dataset's directory instead")
+            for key in ROW_KEYS:
+                if key in handle:
+                    node = handle[key]
+                    if not isinstance(node, h5py.Dataset):
+                        raise DatasetError(f"{path}: key '{key}' is a group, expected an array")
                     rows[key] = node[()]
-                except (OSError, TypeError, ValueError) as error:
-                    raise DatasetError(f"{path}: key '{key}' cannot be read ({error})") from None
-        if "metadata" in handle and isinstance(handle["metadata"], h5py.Group):
-            def collect(name, node):
-                if isinstance(node, h5py.Dataset) and node.shape == ():
-                    metadata[name] = _scalar(node[()])
-            handle["metadata"].visititems(collect)
+            key = None
+            if "metadata" in handle and isinstance(handle["metadata"], h5py.Group):
+                def collect(name, node):
+                    if isinstance(node, h5py.Dataset) and node.shape == ():
+                        metadata[name] = _scalar(node[()])
+                handle["metadata"].visititems(collect)
+    except HDF5_ERRORS as error:
+        where = f"key '{key}' cannot be read" if key else "damaged HDF5 file"
+        raise DatasetError(f"{path}: {where} ({one_line(error)})") from None
     return rows, metadata
 
 
@@ -68,6 +83,12 @@ def write_d4rl_hdf5(path: str | Path, arrays: dict[str, np.ndarray], metadata: d
     os.replace(temporary, path)
 
 
+# D4RL caches a download as the basename of its URL (d4rl/infos.py, d4rl/locomotion).
+LOCOMOTION_ENVS = ("halfcheetah", "hopper", "walker2d", "ant")
+LOCOMOTION_LEVELS = ("random", "medium", "expert", "medium-replay", "full-replay",
+                     "medium-expert")
+_V0_MEDIUM_REPLAY = {"halfcheetah": "halfcheetah_mixed", "hopper": "hopper_mixed",
+                     "walker2d": "walker_mixed", "ant": "ant_mixed"}
 ANTMAZE_FILES = {
     "umaze": "Ant_maze_u-maze_noisy_multistart_False_multigoal_False_sparse",
     "umaze-diverse": "Ant_maze_u-maze_noisy_multistart_True_multigoal_True_sparse",
@@ -76,25 +97,53 @@ ANTMAZE_FILES = {
     "large-play": "Ant_maze_hardest-maze_noisy_multistart_True_multigoal_False_sparse",
     "large-diverse": "Ant_maze_hardest-maze_noisy_multistart_True_multigoal_True_sparse",
 }
-_LOCOMOTION = re.compile(r"^(halfcheetah|hopper|walker2d|ant)-([a-z-]+)-v([12])$")
-_ANTMAZE = re.compile(r"^antmaze-([a-z-]+)-v([02])$")
+# The deprecated antmaze v1 files used other maze names.
+_ANTMAZE_V1_MAZES = {"u-maze": "umaze", "big-maze": "medium", "hardest-maze": "large"}
+
+
+def _d4rl_files() -> dict[str, str]:
+    files = {}
+    for env in LOCOMOTION_ENVS:
+        for level in LOCOMOTION_LEVELS:
+            stem = f"{env}_{level.replace('-', '_')}"
+            for version in (1, 2):
+                files[f"{env}-{level}-v{version}"] = f"{stem}-v{version}.hdf5"
+            if level == "medium-replay":
+                files[f"{env}-{level}-v0"] = f"{_V0_MEDIUM_REPLAY[env]}.hdf5"
+            elif level != "full-replay":
+                files[f"{env}-{level}-v0"] = f"{stem}.hdf5"
+    files["ant-random-expert-v0"] = "ant_random_expert.hdf5"
+    for level, stem in ANTMAZE_FILES.items():
+        files[f"antmaze-{level}-v0"] = f"{stem}.hdf5"
+        files[f"antmaze-{level}-v2"] = f"{stem}_fixed.hdf5"
+        v1_stem = stem
+        for old, new in _ANTMAZE_V1_MAZES.items():
+            v1_stem = v1_stem.replace(f"_{old}_", f"_{new}_")
+        files[f"antmaze-{level}-v1"] = f"{v1_stem}.hdf5"
+    return files
+
+
+D4RL_FILES = _d4rl_files()
+_NAMES_BY_FILE = {file_name: name for name, file_name in D4RL_FILES.items()}
 
 
 def d4rl_file_name(name: str) -> str | None:
     """The file name D4RL caches dataset ``name`` under (the basename of its download URL)."""
-    if match := _LOCOMOTION.match(name):
-        env, level, version = match.groups()
-        return f"{env}_{level.replace('-', '_')}-v{version}.hdf5"
-    if (match := _ANTMAZE.match(name)) and match.group(1) in ANTMAZE_FILES:
-        stem = ANTMAZE_FILES[match.group(1)]
-        return f"{stem}_fixed.hdf5" if match.group(2) == "2" else f"{stem}.hdf5"
-    return None
+    return D4RL_FILES.get(name)
+
+
+def max_episode_steps_of(name: str) -> int:
+    """D4RL's time limit for ``name``, used only by files without ``timeouts``."""
+    return 700 if name.startswith("antmaze-umaze") else 1000
 
 
 def d4rl_dirs() -> list[Path]:
     """Where D4RL keeps downloaded files: ``$D4RL_DATASET_DIR``, then ``~/.d4rl/datasets``."""
-    dirs = [Path(os.environ["D4RL_DATASET_DIR"])] if os.environ.get("D4RL_DATASET_DIR") else []
-    return dirs + [Path.home() / ".d4rl" / "datasets"]
+    dirs = []
+    if os.environ.get("D4RL_DATASET_DIR"):
+        dirs.append(Path(os.environ["D4RL_DATASET_DIR"]).expanduser())
+    default = Path.home() / ".d4rl" / "datasets"
+    return dirs + ([default] if default not in dirs else [])
 
 
 def find_d4rl_file(name: str) -> Path | None:
@@ -112,8 +161,7 @@ def find_d4rl_file(name: str) -> Path | None:
 
 def name_from_file(path: Path) -> str:
     """``hopper_medium_replay-v2.hdf5`` -> ``hopper-medium-replay-v2``; other names kept."""
+    if path.name in _NAMES_BY_FILE:
+        return _NAMES_BY_FILE[path.name]
     stem = path.name.removesuffix(".hdf5").removesuffix(".h5")
-    for level, antmaze_stem in ANTMAZE_FILES.items():
-        if stem in (antmaze_stem, f"{antmaze_stem}_fixed"):
-            return f"antmaze-{level}-v{2 if stem.endswith('_fixed') else 0}"
     return stem.replace("_", "-")

@@ -9,7 +9,9 @@ turns them into transitions:
   from the following row, rows flagged ``timeouts`` skipped, the last row dropped,
   done = ``terminals``. Files without ``timeouts`` fall back to D4RL's step counter.
 - ``transitions``: every row kept, next observation from ``next_observations``, timeouts kept
-  as truncations (bootstrapped through, since ``terminals`` is 0 there).
+  as truncations (bootstrapped through, since ``terminals`` is 0 there). Files without
+  ``timeouts`` get them inferred from the time limit (`with_timeouts`), as do the episode
+  returns, so episodes are never joined across a time-limit end.
 """
 from __future__ import annotations
 
@@ -195,6 +197,27 @@ def transitions_view(rows: Rows) -> Rows:
         "terminals": rows["terminals"][keep].astype(np.float32),
         "timeouts": timeouts[keep].astype(np.float32),
     }
+
+
+def infer_timeouts(terminals: np.ndarray, max_episode_steps: int) -> np.ndarray:
+    """Time-limit ends for a file without ``timeouts`` (old D4RL v0 files).
+
+    A row is a timeout when it is the ``max_episode_steps``-th row since the previous episode
+    end and not a terminal. Only the ``transitions`` view and the episode returns use this; the
+    ``qlearning`` view keeps D4RL's own step counter, quirks included.
+    """
+    terminals = np.asarray(terminals, dtype=bool)
+    index = np.arange(len(terminals))
+    last_terminal = np.maximum.accumulate(np.where(terminals, index, -1))
+    start = np.concatenate([[0], last_terminal[:-1] + 1])
+    return ((index - start + 1) % max_episode_steps == 0) & ~terminals
+
+
+def with_timeouts(rows: Rows, max_episode_steps: int = 1000) -> Rows:
+    """``rows`` with ``timeouts``, inferred by `infer_timeouts` when the file has none."""
+    if "timeouts" in rows:
+        return rows
+    return {**rows, "timeouts": infer_timeouts(rows["terminals"], max_episode_steps)}
 
 
 def episode_returns(rows: Rows) -> np.ndarray:

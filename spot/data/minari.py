@@ -1,10 +1,13 @@
 """Minari datasets read with h5py and json alone; the ``minari`` package stays optional.
 
-A Minari dataset directory holds ``metadata.json`` and ``data/main_data.hdf5`` with one group
-``episode_<id>`` per episode: ``observations`` has T+1 rows (the final observation included),
-``actions``, ``rewards``, ``terminations`` and ``truncations`` T rows. Episodes are laid end to
-end in D4RL's flat layout: next observation = the episode's observations shifted by one,
-``terminals`` = terminations, ``timeouts`` = truncations that are not also terminations.
+A Minari dataset ``<namespace>/<name>-v<N>`` lives in ``$MINARI_DATASETS_PATH/<id>/`` (default
+``~/.minari/datasets/<id>/``) and keeps both of its files in ``data/``: ``data/metadata.json``
+and, for the default ``hdf5`` format, ``data/main_data.hdf5`` with one group ``episode_<id>``
+per episode: ``observations`` has T+1 rows (the final observation included), ``actions``,
+``rewards``, ``terminations`` and ``truncations`` T rows; Dict observations are one subgroup
+per key. Episodes are laid end to end in D4RL's flat layout: next observation = the episode's
+observations shifted by one, ``terminals`` = terminations, ``timeouts`` = truncations that are
+not also terminations (and an episode end flagged neither way, which is a cut, not a terminal).
 """
 from __future__ import annotations
 
@@ -16,29 +19,63 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from spot.data.d4rl import HDF5_ERRORS, one_line
 from spot.data.dataset import Rows
 from spot.errors import DatasetError
 
 EPISODE_KEYS = ("actions", "rewards", "terminations", "truncations")
+_VERSION = re.compile(r"-v(\d+)$")
 
 
 def minari_root() -> Path:
     if os.environ.get("MINARI_DATASETS_PATH"):
-        return Path(os.environ["MINARI_DATASETS_PATH"])
+        return Path(os.environ["MINARI_DATASETS_PATH"]).expanduser()
     return Path.home() / ".minari" / "datasets"
 
 
-def find_minari_dir(dataset_id: str) -> Path:
-    """``mujoco/hopper/medium-v0`` -> its directory under the Minari root."""
-    directory = minari_root() / dataset_id
-    if not (directory / "metadata.json").is_file():
-        raise DatasetError(f"minari:{dataset_id}: no Minari dataset at {directory} "
-                           "(set MINARI_DATASETS_PATH or download it with minari first)")
-    return directory
+def minari_files(directory: Path) -> tuple[Path, Path] | None:
+    """(metadata.json, main_data.hdf5) of a Minari dataset directory, or None.
+
+    Accepts the dataset directory (files in ``data/``, Minari's layout), its ``data/``
+    directory itself, and a dataset directory with ``metadata.json`` beside ``data/``.
+    """
+    directory = Path(directory)
+    for metadata, main in (("data/metadata.json", "data/main_data.hdf5"),
+                           ("metadata.json", "main_data.hdf5"),
+                           ("metadata.json", "data/main_data.hdf5")):
+        if (directory / metadata).is_file() and (directory / main).exists():
+            return directory / metadata, directory / main
+    for metadata in ("data/metadata.json", "metadata.json"):
+        if (directory / metadata).is_file():
+            return directory / metadata, (directory / metadata).parent / "main_data.hdf5"
+    return None
 
 
 def is_minari_dir(path: Path) -> bool:
-    return path.is_dir() and (path / "metadata.json").is_file()
+    return path.is_dir() and minari_files(path) is not None
+
+
+def find_minari_dir(dataset_id: str) -> Path:
+    """``mujoco/hopper/medium-v0`` -> its directory under the Minari root.
+
+    An id without ``-v<N>`` resolves, as in Minari, to the highest local version.
+    """
+    root = minari_root()
+    directory = root / dataset_id
+    if not _VERSION.search(dataset_id) and not is_minari_dir(directory):
+        parent, name = directory.parent, directory.name
+        versions = sorted(
+            (int(match.group(1)), path) for path in (parent.glob(f"{name}-v*")
+                                                     if parent.is_dir() else [])
+            if (match := re.fullmatch(rf"{re.escape(name)}-v(\d+)", path.name))
+            and is_minari_dir(path))
+        if versions:
+            return versions[-1][1]
+    if not is_minari_dir(directory):
+        raise DatasetError(f"minari:{dataset_id}: no Minari dataset at {directory} (expected "
+                           f"{directory / 'data' / 'metadata.json'}; set MINARI_DATASETS_PATH or "
+                           "download it with minari first)")
+    return directory
 
 
 def _json_field(value):
@@ -51,13 +88,28 @@ def _json_field(value):
     return value
 
 
-def _observations(group: h5py.Group | h5py.Dataset, where: str) -> np.ndarray:
+def _array(node, where: str, key: str) -> np.ndarray:
+    if not isinstance(node, h5py.Dataset):
+        raise DatasetError(f"{where}: key '{key}' is a group (a Dict or Tuple space), "
+                           "expected an array")
+    value = node[()]
+    if value.ndim == 0:
+        raise DatasetError(f"{where}: key '{key}' is a scalar, expected one row per step")
+    return value
+
+
+def _observations(node, where: str) -> np.ndarray:
     """Flat observations; AntMaze Dict observations become [achieved_goal, observation]."""
-    if isinstance(group, h5py.Dataset):
-        return group[()]
-    if "achieved_goal" in group and "observation" in group:
-        return np.concatenate([group["achieved_goal"][()], group["observation"][()]], axis=1)
-    raise DatasetError(f"{where}: dict observations with keys {sorted(group)} are not supported")
+    if isinstance(node, h5py.Dataset):
+        return _array(node, where, "observations")
+    if "achieved_goal" in node and "observation" in node:
+        parts = [_array(node[key], where, f"observations/{key}")
+                 for key in ("achieved_goal", "observation")]
+        if len(parts[0]) != len(parts[1]) or parts[0].ndim != 2 or parts[1].ndim != 2:
+            raise DatasetError(f"{where}: 'observations/achieved_goal' {parts[0].shape} and "
+                               f"'observations/observation' {parts[1].shape} do not line up")
+        return np.concatenate(parts, axis=1)
+    raise DatasetError(f"{where}: dict observations with keys {sorted(node)} are not supported")
 
 
 def _episode_order(name: str) -> int:
@@ -65,53 +117,88 @@ def _episode_order(name: str) -> int:
     return int(match.group(1)) if match else -1
 
 
-def read_minari(directory: Path) -> tuple[Rows, dict]:
-    """Rows and metadata (``metadata.json`` with its JSON-string fields decoded)."""
-    directory = Path(directory)
+def _read_metadata(path: Path) -> dict:
     try:
-        metadata = json.loads((directory / "metadata.json").read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise DatasetError(f"{directory / 'metadata.json'}: unreadable ({error})") from None
-    metadata = {key: _json_field(value) for key, value in metadata.items()}
-    data_format = metadata.get("data_format", "hdf5")
-    if data_format != "hdf5":
-        raise DatasetError(f"{directory}: Minari data_format {data_format!r} is not supported "
-                           "(only hdf5)")
-    data_path = directory / "data" / "main_data.hdf5"
-    try:
-        handle = h5py.File(data_path, "r")
-    except OSError as error:
-        raise DatasetError(f"{data_path}: not a readable HDF5 file ({error})") from None
-    parts: dict[str, list[np.ndarray]] = {key: [] for key in
-                                          ("observations", "next_observations", *EPISODE_KEYS)}
-    with handle:
+        metadata = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise DatasetError(f"{path}: unreadable ({one_line(error)})") from None
+    if not isinstance(metadata, dict):
+        raise DatasetError(f"{path}: expected a JSON object, found {type(metadata).__name__}")
+    return {key: _json_field(value) for key, value in metadata.items()}
+
+
+def _read_episodes(data_path: Path, parts: dict[str, list[np.ndarray]]) -> int:
+    """Append every episode's arrays to ``parts``; the number of episodes read."""
+    with h5py.File(data_path, "r") as handle:
         names = sorted((n for n in handle if _episode_order(n) >= 0), key=_episode_order)
         if not names:
-            raise DatasetError(f"{data_path}: no episode_<id> groups")
+            raise DatasetError(f"{data_path}: no episode_<id> groups, not a Minari data file")
+        shapes: dict[str, tuple] = {}
         for name in names:
             episode = handle[name]
             where = f"{data_path}: {name}"
+            if not isinstance(episode, h5py.Group):
+                raise DatasetError(f"{where}: an array, expected an episode group")
             for key in ("observations", *EPISODE_KEYS):
                 if key not in episode:
                     raise DatasetError(f"{where}: missing required key '{key}'")
             observations = _observations(episode["observations"], where)
-            steps = len(episode["actions"])
+            arrays = {key: _array(episode[key], where, key) for key in EPISODE_KEYS}
+            steps = len(arrays["actions"])
             if len(observations) != steps + 1:
                 raise DatasetError(f"{where}: key 'observations' has {len(observations)} rows, "
                                    f"expected {steps + 1} (actions + 1)")
-            for key in EPISODE_KEYS:
-                values = episode[key][()]
-                if len(values) != steps:
+            for key, values in (("observations", observations), *arrays.items()):
+                if key != "observations" and len(values) != steps:
                     raise DatasetError(f"{where}: key '{key}' has {len(values)} rows, "
                                        f"'actions' has {steps}")
+                if shapes.setdefault(key, values.shape[1:]) != values.shape[1:]:
+                    raise DatasetError(f"{where}: key '{key}' has rows of shape "
+                                       f"{values.shape[1:]}, earlier episodes {shapes[key]}")
+            for key in ("terminations", "truncations"):
+                flags = arrays[key]
+                if flags.ndim == 2 and flags.shape[1] == 1:
+                    flags = arrays[key] = flags[:, 0]
+                if flags.dtype.kind not in "biuf" or flags.ndim != 1:
+                    raise DatasetError(f"{where}: key '{key}' has dtype {flags.dtype} and shape "
+                                       f"{flags.shape}, expected one 0/1 flag per step")
+            if steps and not (arrays["terminations"][-1] or arrays["truncations"][-1]):
+                # An episode cut without a flag: a truncation, so no view joins it to the next.
+                arrays["truncations"] = arrays["truncations"].astype(bool)
+                arrays["truncations"][-1] = True
+            for key, values in arrays.items():
                 parts[key].append(values)
             parts["observations"].append(observations[:-1])
             parts["next_observations"].append(observations[1:])
+    return len(names)
+
+
+def read_minari(directory: Path) -> tuple[Rows, dict]:
+    """Rows and metadata (``metadata.json`` with its JSON-string fields decoded)."""
+    directory = Path(directory)
+    files = minari_files(directory)
+    if files is None:
+        raise DatasetError(f"{directory}: not a Minari dataset (no data/metadata.json)")
+    metadata_path, data_path = files
+    metadata = _read_metadata(metadata_path)
+    data_format = metadata.get("data_format", "hdf5")
+    if data_format != "hdf5":
+        raise DatasetError(f"{directory}: Minari data_format {data_format!r} is not supported "
+                           "(only hdf5)")
+    if not data_path.is_file():
+        raise DatasetError(f"{data_path}: missing, the Minari dataset has no data file")
+    parts: dict[str, list[np.ndarray]] = {key: [] for key in
+                                          ("observations", "next_observations", *EPISODE_KEYS)}
+    try:
+        episodes = _read_episodes(data_path, parts)
+    except HDF5_ERRORS as error:
+        raise DatasetError(f"{data_path}: damaged or unreadable HDF5 file "
+                           f"({one_line(error)})") from None
+    expected = metadata.get("total_episodes")
+    if isinstance(expected, int) and episodes < expected:
+        raise DatasetError(f"{data_path}: {episodes} episodes, but metadata.json says "
+                           f"{expected} (an incomplete download?)")
     flat = {key: np.concatenate(values) for key, values in parts.items()}
-    for key in ("terminations", "truncations"):
-        if flat[key].dtype.kind not in "biuf":
-            raise DatasetError(f"{data_path}: key '{key}' has dtype {flat[key].dtype}, "
-                               "expected a numeric array")
     terminals = flat.pop("terminations").astype(bool)
     truncations = flat.pop("truncations").astype(bool)
     rows = {**flat, "terminals": terminals, "timeouts": truncations & ~terminals}
@@ -123,13 +210,22 @@ def env_id_of(metadata: dict) -> str | None:
     return spec.get("id") if isinstance(spec, dict) else None
 
 
+def max_episode_steps_of(metadata: dict) -> int | None:
+    spec = metadata.get("env_spec")
+    steps = spec.get("max_episode_steps") if isinstance(spec, dict) else None
+    return steps if isinstance(steps, int) and steps > 0 else None
+
+
 def action_bound_of(metadata: dict) -> float | None:
     """The symmetric bound of a Box action space, when the serialised space says so."""
     space = metadata.get("action_space")
     if not isinstance(space, dict) or space.get("type") != "Box":
         return None
-    high = np.asarray(space.get("high", []), dtype=np.float64)
-    low = np.asarray(space.get("low", []), dtype=np.float64)
+    try:
+        high = np.asarray(space.get("high", []), dtype=np.float64)
+        low = np.asarray(space.get("low", []), dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
     if high.size and np.allclose(high, high.flat[0]) and np.allclose(low, -high):
         return float(high.flat[0])
     return None
