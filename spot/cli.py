@@ -16,7 +16,7 @@ def _default_out(args: argparse.Namespace, digest: str) -> str:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from spot.config import parse_override
-    from spot.runs import config_hash
+    from spot.runs import run_hash
     from spot.train import TrainConfig, Trainer, resolve_config
 
     train = TrainConfig(algo=args.algo, dataset=args.dataset, dataset_size=args.size,
@@ -28,7 +28,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if getattr(args, key) is not None:
             overrides[key] = getattr(args, key)
     config = resolve_config(train, overrides)
-    out = args.out or _default_out(args, config_hash(config))
+    out = args.out or _default_out(args, run_hash(config))
     print(f"run directory: {out}", file=sys.stderr)
     result = Trainer(config, out, progress=not args.quiet,
                      pretrain_only=args.pretrain_only).fit()
@@ -44,7 +44,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_finetune(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from spot.runs import RunDir, config_hash
+    from spot.runs import RunDir, run_hash
     from spot.train import TrainConfig, Trainer, resolve_config
 
     source = RunDir(args.source)
@@ -63,7 +63,7 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         overrides = {k: v for k, v in overrides.items() if k not in ("lam_decay_steps",
                                                                       "lam_end")}
     config = resolve_config(train, overrides)
-    out = args.out or str(Path(args.source) / f"finetune-{config_hash(config)[:8]}")
+    out = args.out or str(Path(args.source) / f"finetune-{run_hash(config)[:8]}")
     print(f"run directory: {out}", file=sys.stderr)
     result = Trainer(config, out, progress=not args.quiet).fit()
     print(json.dumps({key: result[key] for key in ("status", "algo", "dataset", "steps",
@@ -95,12 +95,14 @@ def _seeds(text: str) -> list[int]:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from spot.report import build_report
     from spot.sweep import expand, load_spec, run_grid, select
+    from spot.train import check_device
 
+    check_device(args.device)
     spec = load_spec(args.name)
-    cells = select(expand(spec, spec.profile(args.profile)), args.datasets, args.methods,
-                   args.seeds)
+    cells = select(expand(spec, spec.profile(args.profile), args.members, args.device),
+                   args.datasets, args.methods, args.seeds)
     counts = run_grid(cells, executor=args.executor, jobs=args.jobs)
-    out = build_report(spec, args.profile)
+    out = build_report(spec, args.profile, members=args.members)
     print(f"report: {out / 'report.md'}")
     return 1 if counts["failed"] else 0
 
@@ -109,7 +111,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from spot.report import build_report
     from spot.sweep import load_spec
 
-    print(build_report(load_spec(args.name), args.profile) / "report.md")
+    print(build_report(load_spec(args.name), args.profile, members=args.members) / "report.md")
     return 0
 
 
@@ -321,6 +323,11 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--profile", default="quick", choices=("smoke", "quick", "paper"))
     reproduce.add_argument("--executor", default="local", choices=("local", "process"))
     reproduce.add_argument("--jobs", type=int, default=1)
+    reproduce.add_argument("--device", default="cpu",
+                           help="where the runs train (cpu, cuda); not part of a run's identity")
+    reproduce.add_argument("--members", type=int, metavar="K",
+                           help="train the seeds K to a run on the member axis (default: the "
+                                "profile's, usually 1); K = all seeds suits a GPU")
     reproduce.add_argument("--datasets", type=_names, metavar="A,B",
                            help="train only these dataset rows (the report covers the grid)")
     reproduce.add_argument("--methods", type=_names, metavar="A,B",
@@ -330,6 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     report = commands.add_parser("report", help="rebuild a report from its run directories")
     report.add_argument("name")
     report.add_argument("--profile", default="quick", choices=("smoke", "quick", "paper"))
+    report.add_argument("--members", type=int, metavar="K",
+                        help="the seeds-per-run the grid was trained with, if not the profile's")
     report.set_defaults(func=cmd_report)
     regression = commands.add_parser(
         "check-regression", help="rerun the regression spec and compare with committed scores")

@@ -81,6 +81,19 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 
 
+# Trainer settings that say where a run trains, not what it computes. A run's hash takes them
+# at these values, so that a grid started on a GPU can be resumed on a CPU (or the other way
+# round) and reported on any machine; the device a run used is in its result's machine record.
+PLACEMENT = {"device": "cpu"}
+
+
+def run_hash(config: dict) -> str:
+    """The hash that names a run: its full config, placement settings excepted."""
+    train = config.get("train", {})
+    placed = {key: value for key, value in PLACEMENT.items() if key in train}
+    return config_hash(config | {"train": train | placed} if train else config)
+
+
 class RunDir:
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -91,7 +104,7 @@ class RunDir:
 
     def claim(self, config: dict) -> str:
         """Write ``config.json``, or check that the directory already holds this very run."""
-        digest = config_hash(config)
+        digest = run_hash(config)
         if self.config_path.is_file():
             existing = json.loads(self.config_path.read_text())
             if existing.get("hash") != digest:

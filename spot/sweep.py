@@ -2,9 +2,16 @@
 
 A spec (``reproductions/<name>.yaml``) declares methods, dataset rows, per-dataset
 hyperparameters, the paper's numbers and profiles (smoke / quick / paper) that set the data
-source, steps and seeds. `expand` turns a spec and a profile into cells, each one run directory
-named by its resolved config (see `spot.runs`); `run_grid` trains the cells that are not
-finished, resuming interrupted ones, and keeps going when one fails.
+source, steps and seeds. `expand` turns a spec and a profile into cells, one per (method,
+dataset, seed), each in a run directory named by its resolved config (see `spot.runs`);
+`run_grid` trains the runs that are not finished, resuming interrupted ones, and keeps going
+when one fails.
+
+With ``members`` K > 1 (a profile key, or ``spot reproduce --members``) the seeds of a cell are
+packed K at a time into one run on the member axis: one process trains K independent learners,
+which is how a GPU trains a whole row of seeds in about the time of one. Member k of such a
+run is seed ``seed + k``: the same learner statistically as the K = 1 run of that seed, not the
+same numbers, so packed and unpacked runs live in different directories.
 """
 from __future__ import annotations
 
@@ -24,14 +31,15 @@ import yaml
 
 from spot.errors import SpotError
 from spot.paths import REPRODUCTIONS
-from spot.runs import RunDir, atomic_write_text, config_hash
+from spot.runs import RunDir, atomic_write_text, run_hash
 
 SPEC_KEYS = {"name": str, "title": str, "description": str, "methods": list, "datasets": list,
              "hyperparameters": dict, "paper": dict, "profiles": dict, "figure": str,
              "regression": dict}
 METHOD_KEYS = {"key": str, "algo": str, "label": str, "config": dict, "paper": str}
 PROFILE_KEYS = {"description": str, "data": str, "size": int, "steps": int, "seeds": list,
-                "eval_every": int, "eval_episodes": int, "log_every": int, "agent": dict}
+                "eval_every": int, "eval_episodes": int, "log_every": int, "agent": dict,
+                "members": int}
 PAPER_KEYS = {"file": str, "suffix": str, "seeds": int}
 REGRESSION_KEYS = {"tolerance": float, "expected_file": str}
 PROFILES = ("smoke", "quick", "paper")
@@ -58,6 +66,7 @@ class Profile:
     eval_episodes: int = 10
     log_every: int = 1000
     agent: dict = field(default_factory=dict)
+    members: int = 1
 
 
 @dataclass
@@ -83,7 +92,9 @@ class Spec:
 
 @dataclass
 class Cell:
-    """One run of the grid, or a cell that cannot run (``skipped`` says why)."""
+    """One (method, dataset, seed) of the grid: member ``member`` of the run in ``run_dir``
+    (member 0 of its own run unless seeds are packed), or a cell that cannot run (``skipped``
+    says why)."""
 
     method: Method
     dataset: str
@@ -92,17 +103,31 @@ class Cell:
     config: dict | None
     run_dir: Path | None
     skipped: str | None = None
+    member: int = 0
+
+    def result(self) -> dict | None:
+        """This cell's entry in its run's ``result.json`` (None until the run has finished)."""
+        result = RunDir(self.run_dir).result() if self.run_dir else None
+        return result["members"][self.member] if result else None
 
     @property
     def status(self) -> str:
         if self.skipped:
             return "skipped"
-        run = RunDir(self.run_dir)
-        if run.result() is not None:
-            return run.result()["status"]
+        result = self.result()
+        if result is not None:
+            return "diverged" if result["diverged"] else "finished"
         if (self.run_dir / "failed.json").is_file():
             return "failed"
-        return "interrupted" if run.checkpoint_path.is_file() else "pending"
+        return ("interrupted" if RunDir(self.run_dir).checkpoint_path.is_file()
+                else "pending")
+
+    @property
+    def run_label(self) -> str:
+        """The run's method, dataset and seeds, for progress lines."""
+        seeds = self.config["train"]["seed"], self.config["train"]["members"]
+        seeds = f"s{seeds[0]}" if seeds[1] == 1 else f"s{seeds[0]}-{seeds[0] + seeds[1] - 1}"
+        return f"{self.method.key} {self.dataset} {seeds}"
 
 
 def _check(values: dict, allowed: dict, where: str) -> None:
@@ -195,25 +220,47 @@ def runs_root() -> Path:
 def run_dir_for(config: dict) -> Path:
     train = config["train"]
     slug = re.sub(r"[^A-Za-z0-9.-]+", "_", train["dataset"].split("/")[-1]).strip("_")
-    return runs_root() / f"{train['algo']}-{slug}-s{train['seed']}-{config_hash(config)[:8]}"
+    seeds = (f"s{train['seed']}" if train["members"] == 1
+             else f"s{train['seed']}-{train['seed'] + train['members'] - 1}")
+    return runs_root() / f"{train['algo']}-{slug}-{seeds}-{run_hash(config)[:8]}"
 
 
-def expand(spec: Spec, profile: Profile) -> list[Cell]:
+def seed_groups(seeds: list[int], members: int, where: str = "profile") -> list[list[int]]:
+    """The profile's seeds, ``members`` consecutive ones to a run (the last run may have
+    fewer)."""
+    if members < 1:
+        raise SpotError(f"{where}: members must be at least 1, got {members}")
+    groups = [seeds[i:i + members] for i in range(0, len(seeds), members)]
+    for group in groups:
+        if group != list(range(group[0], group[0] + len(group))):
+            raise SpotError(f"{where}: seeds packed {members} to a run must be consecutive "
+                            f"(member k of a run is its first seed + k), got {group}")
+    return groups
+
+
+def expand(spec: Spec, profile: Profile, members: int | None = None,
+           device: str = "cpu") -> list[Cell]:
+    """The grid's cells in order (datasets, then methods, then seeds). ``members`` overrides
+    the profile's packing of seeds into runs; ``device`` is where they train, which does not
+    change their run directories."""
     from spot.agents import algorithm
     from spot.train import TrainConfig, resolve_config
 
+    groups = seed_groups(profile.seeds, members or profile.members,
+                         f"{spec.name} profile {profile.name}")
     cells = []
     for dataset in spec.datasets:
         source, skipped = dataset_source(dataset, profile)
         for method in spec.methods:
-            for seed in profile.seeds:
+            for group in groups:
                 if skipped:
-                    cells.append(Cell(method, dataset, seed, None, None, None, skipped))
+                    cells += [Cell(method, dataset, seed, None, None, None, skipped)
+                              for seed in group]
                     continue
                 train = TrainConfig(
                     algo=method.algo, dataset=source, dataset_size=profile.size,
-                    steps=profile.steps, seed=seed, eval_every=min(profile.eval_every,
-                                                                   profile.steps),
+                    steps=profile.steps, seed=group[0], members=len(group), device=device,
+                    eval_every=min(profile.eval_every, profile.steps),
                     eval_episodes=profile.eval_episodes,
                     log_every=min(profile.log_every, profile.eval_every, profile.steps))
                 # The row's own defaults (SPOT's lambda for hopper-medium), also when the
@@ -227,22 +274,23 @@ def expand(spec: Spec, profile: Profile) -> list[Cell]:
                 overrides = (row_defaults | profile_agent | method.config
                              | spec.hyperparameters.get(dataset, {}))
                 config = resolve_config(train, overrides)
-                cell = Cell(method, dataset, seed, source, config, run_dir_for(config))
-                cell.skipped = _unavailable(cell, profile)
-                cells.append(cell)
+                run_dir = run_dir_for(config)
+                why = _unavailable(source, run_dir, profile)
+                cells += [Cell(method, dataset, seed, source, config, run_dir, why, member=k)
+                          for k, seed in enumerate(group)]
     return cells
 
 
-def _unavailable(cell: Cell, profile: Profile) -> str | None:
-    """Why a zoo cell cannot run on this machine (its data cannot be made here yet), unless it
+def _unavailable(source: str, run_dir: Path, profile: Profile) -> str | None:
+    """Why a zoo run cannot train on this machine (its data cannot be made here yet), unless it
     already trained: a finished or started run keeps its place in the grid and the report."""
-    run = RunDir(cell.run_dir)
-    if not cell.source.startswith("zoo/") or any(
+    run = RunDir(run_dir)
+    if not source.startswith("zoo/") or any(
             p.is_file() for p in (run.result_path, run.checkpoint_path, run.metrics_path)):
         return None
     from spot.data.zoo import zoo_unavailable
 
-    why = zoo_unavailable(cell.source, profile.size)
+    why = zoo_unavailable(source, profile.size)
     return f"not run: {why}" if why else None
 
 
@@ -307,16 +355,22 @@ def _eta(goal: int, at_start: int, now: int, elapsed_s: float) -> str:
 def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
              stream=None, threads: int | None = None,
              heartbeat_s: float = 600.0) -> dict[str, int]:
-    """Train every runnable cell that has no result yet; report progress over the grid (to
-    ``stream``, standard error by default) when a run starts or ends, and every
-    ``heartbeat_s`` seconds while parallel runs train. The ETA extrapolates the gradient steps
-    trained so far in this invocation (behaviour-model fits and evaluations included in the
-    time, not in the steps)."""
+    """Train every runnable run of the cells that has no result yet (once for the cells that
+    share it, packed seeds); report progress over the grid's runs (to ``stream``, standard
+    error by default) when a run starts or ends, and every ``heartbeat_s`` seconds while
+    parallel runs train. The ETA extrapolates the gradient steps trained so far in this
+    invocation (behaviour-model fits and evaluations included in the time, not in the
+    steps)."""
     stream = stream or sys.stderr
-    todo = [c for c in cells if c.status in ("pending", "interrupted", "failed")]
+    first_cells: dict[Path, Cell] = {}  # one cell per run: the first of its seeds
+    for cell in cells:
+        if not cell.skipped:
+            first_cells.setdefault(cell.run_dir, cell)
+    runs = list(first_cells.values())
+    todo = [c for c in runs if c.status in ("pending", "interrupted", "failed")]
     for cell in todo:
         (cell.run_dir / "failed.json").unlink(missing_ok=True)
-    total = len([c for c in cells if not c.skipped])
+    total = len(runs)
     counts = {"done": total - len(todo), "running": 0, "failed": 0}
     started = time.monotonic()
     goal = sum(c.config["train"]["steps"] for c in todo)
@@ -330,7 +384,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
 
     def show(last: Cell | None = None, outcome: str = ""):
         eta = _eta(goal, at_start, steps_now(), time.monotonic() - started)
-        where = f" | {last.method.key} {last.dataset} s{last.seed}: {outcome}" if last else ""
+        where = f" | {last.run_label}: {outcome}" if last else ""
         print(f"[grid] {counts['done']}/{total} done, {counts['running']} running, "
               f"{counts['failed']} failed, ETA {eta}{where}", file=stream, flush=True)
 

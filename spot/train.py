@@ -103,8 +103,22 @@ def _set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
     np.random.set_state(state["numpy"])
     random.setstate(state["python"])
-    if "cuda" in state:
-        torch.cuda.set_rng_state_all(state["cuda"])
+    if "cuda" in state and torch.cuda.device_count() == len(state["cuda"]):
+        torch.cuda.set_rng_state_all(state["cuda"])  # not when a run moved to another machine
+
+
+def check_device(name: str) -> torch.device:
+    """The torch device ``name``, or one line saying why this machine cannot train on it."""
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise SpotError(f"unknown device {name!r}; use cpu, cuda or cuda:N") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise SpotError(f"device {name!r}: no CUDA GPU is available here (torch "
+                        f"{torch.__version__})")
+    if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
+        raise SpotError(f"device {name!r}: this machine has {torch.cuda.device_count()} GPU(s)")
+    return device
 
 
 def _seed_everything(seed: int) -> None:
@@ -164,7 +178,7 @@ class Trainer:
         if finished is not None:
             return finished
         t = self.train
-        device = torch.device(t.device)
+        device = check_device(t.device)
         dataset = (data.load(t.dataset, view=t.view, size=t.dataset_size, progress=self.progress)
                    if t.dataset else None)
         # Seeded after loading: generating a zoo dataset on first use draws from the global

@@ -296,3 +296,47 @@ def test_a_report_with_paper_values_names_the_papers_seeds_and_file(tiny_spec):
     assert "| seeds | 0, 1 (2; the paper used 5) |" in markdown
     assert "below it the paper's value and the difference" in markdown
     assert "and\n`reproductions/paper/table7_ablation.csv`." in markdown
+
+
+def test_packed_seeds_train_as_one_run_and_are_reported_seed_by_seed(tiny_spec, capsys):
+    from spot.report import build_report, collect
+
+    assert main(["reproduce", str(tiny_spec), "--profile", "smoke", "--methods", "td3_bc",
+                 "--members", "2"]) == 0
+    progress = capsys.readouterr().err
+    assert "td3_bc hopper-random s0-1: finished" in progress and "1/1 done" in progress
+    runs = [p.name for p in (tiny_spec.parent / "runs").iterdir()]
+    assert len(runs) == 1 and runs[0].startswith("td3_bc-hopper-random-s0-1-")
+    result = json.loads((tiny_spec.parent / "runs" / runs[0] / "result.json").read_text())
+    assert [m["seed"] for m in result["members"]] == [0, 1]
+
+    spec = load_spec(str(tiny_spec))
+    frame = collect(spec, "smoke", members=2)
+    rows = frame[(frame["method"] == "td3_bc") & (frame["dataset"] == "hopper-random")]
+    assert list(rows["seed"]) == [0, 1] and list(rows["status"]) == ["finished"] * 2
+    assert list(rows["score"]) == [m["final_score"] for m in result["members"]]
+    assert rows["score"].iloc[0] != rows["score"].iloc[1]  # two learners, not one copied
+    # Unpacked, the same grid has no finished td3_bc runs: packed runs are other runs.
+    assert collect(spec, "smoke")["status"].eq("pending").sum() == 4
+    markdown = (build_report(spec, "smoke", members=2) / "report.md").read_text()
+    assert "| seeds | 0, 1 (2; trained 2 to a run on the member axis) |" in markdown
+
+
+def test_packed_seeds_must_be_consecutive(tiny_spec):
+    tiny_spec.write_text(TINY.replace("seeds: [0, 1]", "seeds: [0, 2]\n    members: 2"))
+    with pytest.raises(SpotError, match=r"must be consecutive .*got \[0, 2\]"):
+        load_spec(str(tiny_spec))
+
+
+def test_the_device_is_not_part_of_a_runs_identity(tiny_spec, capsys):
+    import torch
+
+    spec = load_spec(str(tiny_spec))
+    on_cpu = expand(spec, spec.profile("smoke"))
+    on_gpu = expand(spec, spec.profile("smoke"), device="cuda")
+    assert [c.run_dir for c in on_cpu] == [c.run_dir for c in on_gpu]
+    assert on_gpu[0].config["train"]["device"] == "cuda"
+    if not torch.cuda.is_available():
+        assert main(["reproduce", str(tiny_spec), "--profile", "smoke", "--device",
+                     "cuda"]) == 2
+        assert "no CUDA GPU is available here" in capsys.readouterr().err

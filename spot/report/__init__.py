@@ -6,6 +6,7 @@ data source, machine, commit and dates the runs themselves recorded.
 """
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -21,37 +22,40 @@ TEMPLATES = jinja2.Environment(
     keep_trailing_newline=True, autoescape=False)
 
 
-def collect(spec: Spec, profile_name: str) -> pd.DataFrame:
-    """One row per cell: method, dataset, seed, status, score, and what the run recorded."""
+def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.DataFrame:
+    """One row per cell: method, dataset, seed, status, score, and what the run recorded.
+    ``members`` is the packing of seeds into runs the grid was trained with, if not the
+    profile's."""
     from spot.data.zoo import read_manifest
 
     zoo_stats = read_manifest().get("datasets", {})
     rows = []
-    for cell in expand(spec, spec.profile(profile_name)):
+    for cell in expand(spec, spec.profile(profile_name), members):
         row = {"method": cell.method.key, "dataset": cell.dataset, "seed": cell.seed,
-               "status": cell.status, "score": np.nan, "reason": cell.skipped,
+               "member": cell.member, "status": cell.status, "score": np.nan,
+               "reason": cell.skipped,
                "behavior_score": _zoo_behavior_level(cell.config, zoo_stats)}
         if cell.run_dir is not None and not cell.skipped:
             row["run_dir"] = str(cell.run_dir)
             result_path, failed_path = cell.run_dir / "result.json", cell.run_dir / "failed.json"
             if result_path.is_file():
                 result = json.loads(result_path.read_text())
-                row |= {"score": result["normalized_score"] if result["normalized_score"]
-                        is not None else np.nan, "data_source": result["data_source"],
+                member = result["members"][cell.member]
+                healthy = not member["diverged"] and member["final_score"] is not None
+                row |= {"score": member["final_score"] if healthy else np.nan,
+                        "data_source": result["data_source"],
                         "behavior_score": result.get("behavior_score",
                                                      row["behavior_score"]),
-                        "last10": float(np.mean([m["last10_score"] for m in result["members"]
-                                                 if m.get("last10_score") is not None]
-                                                or [np.nan])),
+                        "last10": member["last10_score"] if member.get("last10_score")
+                        is not None else np.nan,
                         "commit": result.get("commit"), "finished_at": result.get("finished_at"),
                         "processor": _machine_line(result.get("machine", {}))}
-                if result["status"] == "diverged":
-                    steps = [m["diverged_at"] for m in result["members"] if m["diverged"]]
-                    row["reason"] = f"diverged at step {min(steps):,}"
+                if member["diverged"]:
+                    row["reason"] = f"diverged at step {member['diverged_at']:,}"
             elif failed_path.is_file():
                 row["reason"] = json.loads(failed_path.read_text())["reason"]
             else:
-                row["reason"] = _progress(cell.run_dir, cell.config)
+                row["reason"] = _progress(cell.run_dir, cell.config, cell.member)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -68,21 +72,34 @@ def _zoo_behavior_level(config: dict | None, zoo_stats: dict) -> float | None:
     return zoo_stats.get(train["dataset"], {}).get("normalized_score")
 
 
-def evaluation_scores(run_dir: Path) -> pd.Series | None:
-    """A run's evaluation scores by gradient step (the mean over its members), from its
-    metrics.csv; None when it has no evaluation yet."""
+def evaluation_scores(run_dir: Path, member: int | None = None) -> pd.Series | None:
+    """A run's evaluation scores by gradient step, from its metrics.csv: one member's, or the
+    mean over its members; None when it has no evaluation yet."""
     metrics_path = RunDir(run_dir).metrics_path
     if not metrics_path.is_file():
         return None
-    frame = pd.read_csv(metrics_path)
-    if "eval_score" not in frame or frame["eval_score"].isna().all():
+    stat = metrics_path.stat()
+    evaluations = _evaluations(str(metrics_path), stat.st_mtime_ns, stat.st_size)
+    if member is not None:
+        evaluations = evaluations[evaluations["member"] == member]
+    if evaluations.empty:
         return None
-    return frame.dropna(subset=["eval_score"]).groupby("step")["eval_score"].mean()
+    return evaluations.groupby("step")["eval_score"].mean()
 
 
-def _progress(run_dir: Path, config: dict) -> str | None:
+@functools.lru_cache(maxsize=256)
+def _evaluations(path: str, mtime_ns: int, size: int) -> pd.DataFrame:
+    """The evaluation rows of one metrics.csv (read once per version of the file: the
+    report's progress notes and its curves both need them)."""
+    frame = pd.read_csv(path)
+    if "eval_score" not in frame:
+        return pd.DataFrame(columns=["step", "member", "eval_score"])
+    return frame.dropna(subset=["eval_score"])[["step", "member", "eval_score"]]
+
+
+def _progress(run_dir: Path, config: dict, member: int = 0) -> str | None:
     """An unfinished run's last evaluation (never counted as a score)."""
-    last = evaluation_scores(run_dir)
+    last = evaluation_scores(run_dir, member)
     if last is None:
         return None
     return (f"unfinished: step {int(last.index[-1]):,} of {config['train']['steps']:,}, "
@@ -230,7 +247,8 @@ def curve_figure(spec: Spec, frame: pd.DataFrame, path: Path) -> str | None:
     curves = []
     for row in frame.itertuples():
         run_dir = getattr(row, "run_dir", None)  # NaN for cells that have none
-        score = evaluation_scores(Path(run_dir)) if isinstance(run_dir, str) else None
+        score = (evaluation_scores(Path(run_dir), row.member) if isinstance(run_dir, str)
+                 else None)
         if score is None:
             continue
         curves.append(pd.DataFrame({"dataset": row.dataset, "method": row.method,
@@ -279,10 +297,13 @@ def _joined(values) -> str:
     return "; ".join(values) if values else "none finished yet"
 
 
-def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")) -> Path:
-    """Write ``report.md``, the figure PNG and ``report.pdf`` for a spec and profile."""
+def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports"),
+                 members: int | None = None) -> Path:
+    """Write ``report.md``, the figure PNG and ``report.pdf`` for a spec and profile (its seeds
+    packed ``members`` to a run, if not as the profile says)."""
     profile = spec.profile(profile_name)
-    frame = collect(spec, profile_name)
+    members = members or profile.members
+    frame = collect(spec, profile_name, members)
     summary = summarize(spec, frame)
     out = out_root / spec.name / profile_name
     out.mkdir(parents=True, exist_ok=True)
@@ -299,8 +320,10 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "name": spec.name, "title": spec.title, "description": spec.description.strip(),
         "profile": profile,
         "seeds": f"{', '.join(map(str, profile.seeds))} ({len(profile.seeds)}"
-                 + (f"; the paper used {spec.paper['seeds']})" if "seeds" in spec.paper
-                    else ")"),
+                 + (f"; the paper used {spec.paper['seeds']}" if "seeds" in spec.paper
+                    else "")
+                 + (f"; trained {members} to a run on the member axis" if members > 1
+                    else "") + ")",
         "cell_note": "Each cell: the reproduction's D4RL-normalised score at the last "
                      "evaluation, mean ± std over seeds"
                      + ("; below it the paper's value and the difference (reproduction − "
