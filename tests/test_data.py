@@ -122,6 +122,7 @@ def test_minari_layout(tmp_path, monkeypatch):
     qlearning = data.load(str(directory))
     assert len(qlearning) == len(by_id) - 2  # the timeout row and the last row
     assert by_id.ref_max_score == 3234.3 and by_id.metadata["ref_source"] == "d4rl"
+    assert "scored with D4RL's reference returns" in by_id.describe_source()
 
 
 def test_normalized_score_uses_d4rl_references(tmp_path, d4rl_rows):

@@ -67,11 +67,14 @@ class Dataset:
 
     def describe_source(self) -> str:
         """How a report names where the data came from; local data is never called D4RL."""
-        return {
+        name = {
             "d4rl": "D4RL file",
             "minari": "Minari dataset",
             "zoo": "zoo (gymnasium v5, D4RL recipe)",
         }.get(self.source, self.source)
+        if self.source == "minari" and self.metadata.get("ref_source") == "d4rl":
+            name += " (scored with D4RL's reference returns: its metadata has none)"
+        return name
 
 
 def _fail(path: str, message: str) -> DatasetError:
