@@ -196,8 +196,7 @@ def _fit(model: nn.Module, observations: Tensor, actions: Tensor, config: Behavi
         state = torch.load(partial, map_location=device, weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        generator.set_state(state["generator"].cpu() if device.type == "cpu"
-                            else state["generator"])
+        generator.set_state(state["generator"].cpu())  # a state is a CPU tensor on any device
         step, history = state["step"], state.get("history", [])
     members = next(model.parameters()).shape[0]
     loss_sum = torch.zeros(members, device=device)

@@ -332,7 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
                            help="train only these dataset rows (the report covers the grid)")
     reproduce.add_argument("--methods", type=_names, metavar="A,B",
                            help="train only these method keys")
-    reproduce.add_argument("--seeds", type=_seeds, metavar="0,1", help="train only these seeds")
+    reproduce.add_argument("--seeds", type=_seeds, metavar="0,1",
+                           help="train only these seeds (with --members, the runs that hold "
+                                "them)")
     reproduce.set_defaults(func=cmd_reproduce)
     report = commands.add_parser("report", help="rebuild a report from its run directories")
     report.add_argument("name")

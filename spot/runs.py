@@ -82,8 +82,8 @@ def config_hash(config: dict) -> str:
 
 
 # Trainer settings that say where a run trains, not what it computes. A run's hash takes them
-# at these values, so that a grid started on a GPU can be resumed on a CPU (or the other way
-# round) and reported on any machine; the device a run used is in its result's machine record.
+# at these values, so that a grid started on one machine can be reported, or resumed, on
+# another (a resumed run is then not bit for bit what one device alone would have computed).
 PLACEMENT = {"device": "cpu"}
 
 

@@ -246,7 +246,7 @@ def expand(spec: Spec, profile: Profile, members: int | None = None,
     from spot.agents import algorithm
     from spot.train import TrainConfig, resolve_config
 
-    groups = seed_groups(profile.seeds, members or profile.members,
+    groups = seed_groups(profile.seeds, profile.members if members is None else members,
                          f"{spec.name} profile {profile.name}")
     cells = []
     for dataset in spec.datasets:

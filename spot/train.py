@@ -100,11 +100,13 @@ def _rng_state() -> dict:
 
 
 def _set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
+    # Generator states are CPU tensors, also when the checkpoint was loaded onto a GPU.
+    torch.set_rng_state(state["torch"].cpu())
     np.random.set_state(state["numpy"])
     random.setstate(state["python"])
     if "cuda" in state and torch.cuda.device_count() == len(state["cuda"]):
-        torch.cuda.set_rng_state_all(state["cuda"])  # not when a run moved to another machine
+        # not when the run moved to a machine with other GPUs (or none)
+        torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
 
 
 def check_device(name: str) -> torch.device:
@@ -289,6 +291,7 @@ class Trainer:
                 if diverged_at[k] is None and (not np.isfinite(values).all() or abs(
                         means.get("q_mean", np.zeros(t.members))[k]) > divergence_q):
                     diverged_at[k] = step
+            newly_diverged = step in diverged_at
             if episode_returns:
                 for row in new_rows:
                     row["train_return"] = float(np.mean(episode_returns))
@@ -298,13 +301,18 @@ class Trainer:
                 if t.eval_stochastic:
                     self._evaluate(evaluator, stochastic, ref_scores, new_rows,
                                    "eval_stochastic")
-                bar.set_postfix(score=f"{np.nanmean([r['eval_score'] for r in new_rows]):.1f}")
+                for row, at in zip(new_rows, diverged_at, strict=True):
+                    if at is not None and at < step:  # the other members train on (K > 1)
+                        for key in [key for key in row if key.startswith("eval")]:
+                            del row[key]
+                scores = [r["eval_score"] for r in new_rows if "eval_score" in r]
+                bar.set_postfix(score=f"{np.mean(scores):.1f}" if scores else "diverged")
             if t.snapshot_every and step % t.snapshot_every == 0:
                 snapshots = self.run.path / "snapshots"
                 snapshots.mkdir(exist_ok=True)
                 atomic_torch_save(snapshots / f"step_{step:08d}.pt", agent.policy_state_dict())
             rows += new_rows
-            if checkpoint or any(d is not None for d in diverged_at):
+            if checkpoint or newly_diverged:
                 state = {"hash": digest, "step": step, "agent": agent.state_dict(),
                          "rows": rows, "normalizer": normalizer.state_dict(),
                          "diverged_at": diverged_at, "rng": _rng_state(),

@@ -4,6 +4,7 @@ head, and the compiled path computes the same losses as the eager one."""
 from __future__ import annotations
 
 import json
+import os
 from functools import partial
 
 import numpy as np
@@ -16,14 +17,15 @@ from spot.nets import Critics, Dropout
 from spot.train import Trainer
 
 OBS, ACT = 11, 3
-DATA = synthetic_tensors(4000, OBS, ACT, 1.0, torch.device("cpu"), seed=123)
+DEVICE = torch.device(os.environ.get("SPOT_TEST_DEVICE", "cpu"))  # benchmarks/gpu_check.sh: cuda
+DATA = synthetic_tensors(4000, OBS, ACT, 1.0, DEVICE, seed=123)
 
 
 def learner(algo, members, seed, **overrides):
     torch.manual_seed(seed)
     cls = algorithm(algo)
     small = {"hidden": (32, 32)} | ({"behavior_hidden": (16, 16)} if algo == "spot" else {})
-    agent = cls(cls.Config(**small | overrides), OBS, ACT, 1.0, members)
+    agent = cls(cls.Config(**small | overrides), OBS, ACT, 1.0, members, DEVICE)
     return agent, partial(Trainer._sample, DATA, members, 64)
 
 
@@ -36,7 +38,7 @@ def train(agent, sample, steps):
 
 def final_critic_loss(history, last=50):
     """Per member: the critic loss averaged over the last ``last`` steps."""
-    return torch.stack([h["critic_loss"] for h in history[-last:]]).mean(0).numpy()
+    return torch.stack([h["critic_loss"] for h in history[-last:]]).mean(0).cpu().numpy()
 
 
 @pytest.mark.parametrize("algo", ["td3_bc", "spot"])

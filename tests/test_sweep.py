@@ -320,6 +320,7 @@ def test_packed_seeds_train_as_one_run_and_are_reported_seed_by_seed(tiny_spec, 
     assert collect(spec, "smoke")["status"].eq("pending").sum() == 4
     markdown = (build_report(spec, "smoke", members=2) / "report.md").read_text()
     assert "| seeds | 0, 1 (2; trained 2 to a run on the member axis) |" in markdown
+    assert "Built by `spot report tiny --profile smoke --members 2`" in markdown
 
 
 def test_packed_seeds_must_be_consecutive(tiny_spec):

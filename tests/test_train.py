@@ -9,6 +9,7 @@ import sys
 import time
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -102,6 +103,35 @@ def test_two_members_train_independently(tmp_path):
     member0 = [r.split(",")[2:] for r in rows if r.split(",")[1] == "0"]
     member1 = [r.split(",")[2:] for r in rows if r.split(",")[1] == "1"]
     assert member0 != member1
+
+
+def test_a_diverged_member_stops_being_scored_while_the_others_train_on(tmp_path, monkeypatch):
+    from baselines.td3_bc import TD3BC
+
+    update = TD3BC.update
+
+    def member_1_runs_away(self, batch, step):
+        metrics = update(self, batch, step)
+        if step >= 150:  # member 1's critic explodes from step 150 on; member 0 is healthy
+            metrics["q_mean"] = metrics["q_mean"] + torch.tensor([0.0, 1e9])
+        return metrics
+
+    monkeypatch.setattr(TD3BC, "update", member_1_runs_away)
+    saves = []
+    monkeypatch.setattr("spot.train.atomic_torch_save", lambda path, state: saves.append(
+        state["step"]))
+    result = Trainer(config(members=2, steps=600), tmp_path / "run", progress=False).fit()
+    healthy, diverged = result["members"]
+    assert result["status"] == "diverged" and result["steps"] == 600
+    assert (healthy["diverged"], diverged["diverged"], diverged["diverged_at"]) == (
+        False, True, 200)
+    assert result["normalized_score"] == healthy["final_score"]
+    frame = pd.read_csv(tmp_path / "run" / "metrics.csv")
+    scored = frame.dropna(subset=["eval_score"]).groupby("member")["step"].max()
+    assert (scored[0], scored[1]) == (600, 200)  # its last evaluation: the one it diverged at
+    assert diverged["final_score"] == frame.query("member == 1 and step == 200")[
+        "eval_score"].item()
+    assert saves == [200, 400, 600]  # checkpoints as usual, plus none per log line after it
 
 
 def test_td3_bc_actor_loss_is_the_papers():

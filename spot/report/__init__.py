@@ -302,7 +302,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     """Write ``report.md``, the figure PNG and ``report.pdf`` for a spec and profile (its seeds
     packed ``members`` to a run, if not as the profile says)."""
     profile = spec.profile(profile_name)
-    members = members or profile.members
+    members = profile.members if members is None else members
     frame = collect(spec, profile_name, members)
     summary = summarize(spec, frame)
     out = out_root / spec.name / profile_name
@@ -350,6 +350,8 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "curves_caption": "Evaluation score during training: mean over seeds (line), the "
                           "range of the seeds (band), the data's behaviour level (dashed)",
         "problems": problems, "paper_file": spec.paper.get("file"),
+        "command": f"spot report {spec.name} --profile {profile.name}"
+                   + (f" --members {members}" if members != profile.members else ""),
     }
     markdown = TEMPLATES.get_template("report.md.j2").render(**context)
     (out / "report.md").write_text(markdown)

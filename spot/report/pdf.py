@@ -70,6 +70,7 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
         story += [Spacer(1, 6), Paragraph("Runs that did not finish", styles["Heading3"])]
         story += [Paragraph(_inline(line), small) for line in context["problems"]]
     story += [Spacer(1, 6), Paragraph(_inline(
-        f"Built by `spot report {context['name']} --profile {profile.name}` from the run "
-        f"directories and `reproductions/{context['paper_file']}`."), small)]
+        f"Built by `{context['command']}` from the run directories"
+        + (f" and `reproductions/{context['paper_file']}`" if context["paper_file"] else "")
+        + "."), small)]
     document.build(story)
