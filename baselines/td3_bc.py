@@ -17,7 +17,14 @@ import torch
 from torch import Tensor
 
 from spot.agents import Batch, CheckpointedAgent, register
-from spot.nets import Critics, DeterministicActor, adam, compile_calls, soft_update
+from spot.nets import (
+    COMPILE_MODES,
+    Critics,
+    DeterministicActor,
+    adam,
+    compile_calls,
+    soft_update,
+)
 from spot.td3 import critic_update, smoothed_target_actions
 
 
@@ -36,6 +43,12 @@ class TD3BCConfig:
     normalize_states: bool = True
     exploration_noise: float = 0.1  # online fine-tuning: N(0, (0.1 max_action)^2)
     compile: bool = False  # torch.compile the networks (opt-in; see the README's performance)
+    compile_mode: str = "default"  # torch.compile's mode; "reduce-overhead": CUDA graphs
+
+    def __post_init__(self):
+        if self.compile_mode not in COMPILE_MODES:
+            raise ValueError(f"unknown compile_mode {self.compile_mode!r}; known: "
+                             f"{', '.join(COMPILE_MODES)}")
 
 
 @register("td3_bc")
@@ -56,8 +69,9 @@ class TD3BC(CheckpointedAgent):
         self.actor_optimizer = adam(self.actor.parameters(), lr=config.actor_lr)
         self.critic_optimizer = adam(self.critic.parameters(), lr=config.critic_lr)
         if config.compile:
-            compile_calls(self, "actor", "actor_target", "critic", "critic_target")
-            compile_calls(self.critic, "q1")
+            mode = config.compile_mode
+            compile_calls(self, "actor", "actor_target", "critic", "critic_target", mode=mode)
+            compile_calls(self.critic, "q1", mode=mode)
 
     def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
         c = self.config

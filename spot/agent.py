@@ -39,7 +39,14 @@ from torch import Tensor, nn
 
 from spot.agents import Batch, CheckpointedAgent, register
 from spot.behavior import BehaviorConfig, fit_behavior, make_behavior_model
-from spot.nets import Critics, DeterministicActor, adam, compile_calls, soft_update
+from spot.nets import (
+    COMPILE_MODES,
+    Critics,
+    DeterministicActor,
+    adam,
+    compile_calls,
+    soft_update,
+)
 from spot.paths import REPRODUCTIONS
 from spot.sac import TanhGaussianActor
 from spot.td3 import critic_update, smoothed_target_actions
@@ -79,8 +86,12 @@ class SPOTConfig:
     behavior_batch_size: int = 256
     beta: float = 0.5
     compile: bool = False  # torch.compile the networks (opt-in; see the README's performance)
+    compile_mode: str = "default"  # torch.compile's mode; "reduce-overhead": CUDA graphs
 
     def __post_init__(self):
+        if self.compile_mode not in COMPILE_MODES:
+            raise ValueError(f"unknown compile_mode {self.compile_mode!r}; known: "
+                             f"{', '.join(COMPILE_MODES)}")
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown SPOT variant {self.variant!r}; known: {', '.join(VARIANTS)}")
         if self.variant == "gaussian":
@@ -153,10 +164,12 @@ class SPOT(CheckpointedAgent):
                                             c.behavior).to(device)
         self.behavior.requires_grad_(False)
         if c.compile:
-            compile_calls(self, "actor", "actor_target", "critic", "critic_target")
-            compile_calls(self.critic, "q1")
+            mode = c.compile_mode
+            compile_calls(self, "actor", "actor_target", "critic", "critic_target", mode=mode)
+            compile_calls(self.critic, "q1", mode=mode)
             compile_calls(self.behavior, *(("neg_log_density",) if c.behavior_model == "gaussian"
-                                           else ("elbo_neg_log_density", "iwae_neg_log_density")))
+                                           else ("elbo_neg_log_density", "iwae_neg_log_density")),
+                          mode=mode)
 
     # ---- behaviour model -------------------------------------------------------------------
 

@@ -28,7 +28,7 @@ from spot.config import config_from_dict
 from spot.envs import env_info, make_env
 from spot.errors import SpotError
 from spot.nets import adam
-from spot.train import Trainer, git_commit
+from spot.train import Trainer, git_commit, update_context
 
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
 
@@ -63,7 +63,7 @@ def _autocast(device: torch.device, precision: str):
 
 def make_step(algo: str, env: str = "halfcheetah", members: int = 1, device: str = "cpu",
               precision: str = "fp32", compile: bool = False, dataset_size: int = 1_000_000,
-              overrides: dict | None = None) -> StepSetup:
+              overrides: dict | None = None, compile_mode: str = "default") -> StepSetup:
     """The step function of ``algo`` (an algorithm name, or ``vae`` for the behaviour model)."""
     if precision not in PRECISIONS:
         raise SpotError(f"unknown precision {precision!r}; known: {', '.join(PRECISIONS)}")
@@ -90,13 +90,13 @@ def make_step(algo: str, env: str = "halfcheetah", members: int = 1, device: str
         return StepSetup(step, members, device)
     agent_cls = algorithm(algo)
     agent_config = config_from_dict(agent_cls.Config, (overrides or {}) | (
-        {"compile": True} if compile else {}), f"{algo} config")
+        {"compile": True, "compile_mode": compile_mode} if compile else {}), f"{algo} config")
     agent = agent_cls(agent_config, info.obs_dim, info.act_dim, info.max_action, members,
                       device)
     sample = partial(Trainer._sample, tensors, members, agent_config.batch_size)
 
     def step(iteration: int):
-        with _autocast(device, precision):
+        with update_context(device, precision, agent_config):  # as the trainer runs it
             return agent.update(sample(), iteration)
 
     return StepSetup(step, members, device)
@@ -128,11 +128,13 @@ def _context(device: str) -> dict:
 
 def train_step(algo: str, env: str = "halfcheetah", members: int = 1, steps: int = 1000,
                warmup: int = 50, device: str = "cpu", precision: str = "fp32",
-               compile: bool = False) -> dict:
-    setup = make_step(algo, env, members, device, precision, compile)
+               compile: bool = False, compile_mode: str = "default") -> dict:
+    setup = make_step(algo, env, members, device, precision, compile,
+                      compile_mode=compile_mode)
     rate = time_steps(setup, steps, warmup)
     return {"benchmark": "train-step", "algo": algo, "env": env, "members": members,
-            "precision": precision, "compile": compile, "batch": 256, "steps": steps,
+            "precision": precision, "compile": compile and compile_mode, "batch": 256,
+            "steps": steps,
             "it_per_s": round(rate, 2)} | _context(device)
 
 

@@ -22,7 +22,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     train = TrainConfig(algo=args.algo, dataset=args.dataset, dataset_size=args.size,
                         view=args.view, steps=args.steps, seed=args.seed, members=args.members,
                         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                        log_every=min(args.log_every, args.eval_every), device=args.device)
+                        log_every=min(args.log_every, args.eval_every), device=args.device,
+                        precision=args.precision)
     overrides = dict(parse_override(text) for text in args.set)
     for key in ("variant", "lam"):
         if getattr(args, key) is not None:
@@ -238,7 +239,7 @@ def cmd_bench_train_step(args: argparse.Namespace) -> int:
 
     _set_threads(args.threads)
     result = bench.train_step(args.algo, args.env, args.members, args.steps, args.warmup,
-                              args.device, args.precision, args.compile)
+                              args.device, args.precision, args.compile, args.compile_mode)
     print(json.dumps(result) if args.json else _bench_line(result, "it_per_s", "steps/s"))
     return 0
 
@@ -294,6 +295,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--eval-episodes", type=int, default=10)
     train.add_argument("--log-every", type=int, default=1000)
     train.add_argument("--device", default="cpu")
+    train.add_argument("--precision", default="fp32", choices=("fp32", "bf16"),
+                       help="bf16: updates under bfloat16 autocast (opt-in; needs AMX or a GPU)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override an algorithm hyperparameter, e.g. --set alpha=5")
     train.add_argument("--variant", help="an algorithm variant, e.g. SPOT's no_qnorm")
@@ -363,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
     step.add_argument("--device", default="cpu")
     step.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
     step.add_argument("--compile", action="store_true", help="torch.compile the networks")
+    step.add_argument("--compile-mode", default="default",
+                      choices=("default", "reduce-overhead", "max-autotune"),
+                      help="torch.compile's mode; reduce-overhead replays CUDA graphs on a GPU")
     step.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     step.add_argument("--json", action="store_true", help="print one JSON object")
     step.set_defaults(func=cmd_bench_train_step)

@@ -124,20 +124,26 @@ class Critics(nn.Module):
         return x.squeeze(-1)
 
 
-def compile_calls(owner: object, *names: str) -> None:
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune")
+
+
+def compile_calls(owner: object, *names: str, mode: str = "default") -> None:
     """Replace ``owner.<name>`` by its ``torch.compile``d version: a module's ``forward`` (in
     place, so state-dict keys do not change) or a bound method. Used behind agents' ``compile``
     flag; randomness inside keeps eager's generator (``fallback_random``) so a compiled run
-    draws the same numbers as an eager one."""
+    draws the same numbers as an eager one. ``mode`` is torch.compile's: "reduce-overhead"
+    replays CUDA graphs on a GPU (the trainer marks each step's start for them)."""
     import torch._inductor.config as inductor_config
 
+    if mode not in COMPILE_MODES:
+        raise ValueError(f"unknown compile_mode {mode!r}; known: {', '.join(COMPILE_MODES)}")
     inductor_config.fallback_random = True
     for name in names:
         target = getattr(owner, name)
         if isinstance(target, nn.Module):
-            target.compile()
+            target.compile(mode=mode)
         else:
-            setattr(owner, name, torch.compile(target))
+            setattr(owner, name, torch.compile(target, mode=mode))
 
 
 def adam(params, lr: float) -> torch.optim.Adam:

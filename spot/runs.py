@@ -86,12 +86,23 @@ def config_hash(config: dict) -> str:
 # another (a resumed run is then not bit for bit what one device alone would have computed).
 PLACEMENT = {"device": "cpu"}
 
+# Settings added after runs were recorded, with their defaults: at the default a setting is
+# left out of the hash, so that adding a knob does not rename the runs made before it.
+ADDED_LATER = {"train": {"precision": "fp32"}, "agent": {"compile_mode": "default"}}
+
 
 def run_hash(config: dict) -> str:
-    """The hash that names a run: its full config, placement settings excepted."""
-    train = config.get("train", {})
-    placed = {key: value for key, value in PLACEMENT.items() if key in train}
-    return config_hash(config | {"train": train | placed} if train else config)
+    """The hash that names a run: its full config, placement settings and later-added settings
+    at their defaults excepted."""
+    config = dict(config)
+    if "train" in config:
+        config["train"] = config["train"] | {k: v for k, v in PLACEMENT.items()
+                                             if k in config["train"]}
+    for section, defaults in ADDED_LATER.items():
+        if isinstance(config.get(section), dict):
+            config[section] = {k: v for k, v in config[section].items()
+                               if not (k in defaults and v == defaults[k])}
+    return config_hash(config)
 
 
 class RunDir:

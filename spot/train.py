@@ -10,6 +10,7 @@ in between.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import datetime
@@ -64,8 +65,14 @@ class TrainConfig:
     random_steps: int = 0
     buffer_capacity: int | None = None
     init_from: str | None = None  # fine-tuning: the offline run whose final state starts this one
+    # "bf16": the updates under bfloat16 autocast (opt-in; evaluation and the behaviour model's
+    # fit stay float32). Only worth it with hardware support (AMX, a GPU).
+    precision: str = "fp32"
 
     def __post_init__(self):
+        if self.precision not in PRECISIONS:
+            raise SpotError(f"unknown precision {self.precision!r}; known: "
+                            f"{', '.join(PRECISIONS)}")
         for name in ("steps", "members", "eval_every", "eval_episodes", "log_every"):
             if getattr(self, name) < 1:
                 raise SpotError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -107,6 +114,19 @@ def _set_rng_state(state: dict) -> None:
     if "cuda" in state and torch.cuda.device_count() == len(state["cuda"]):
         # not when the run moved to a machine with other GPUs (or none)
         torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
+
+
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
+
+
+def update_context(device: torch.device, precision: str, agent_config):
+    """What each update runs in: bfloat16 autocast if asked for, and the start of a new CUDA
+    graph step when the agent's networks are compiled with mode "reduce-overhead"."""
+    if (device.type == "cuda" and getattr(agent_config, "compile", False)
+            and getattr(agent_config, "compile_mode", "default") == "reduce-overhead"):
+        torch.compiler.cudagraph_mark_step_begin()
+    dtype = PRECISIONS[precision]
+    return torch.autocast(device.type, dtype=dtype) if dtype else contextlib.nullcontext()
 
 
 def check_device(name: str) -> torch.device:
@@ -272,7 +292,9 @@ class Trainer:
                 episode_returns += feed.step(actions)
                 learn = step >= t.random_steps
             if learn:
-                for key, value in agent.update(sample(), step).items():
+                with update_context(device, t.precision, agent_config):
+                    metrics = agent.update(sample(), step)
+                for key, value in metrics.items():
                     sums[key] = sums[key] + value if key in sums else value.clone()
                     counts[key] = counts.get(key, 0) + 1
             step += 1

@@ -30,9 +30,13 @@ def learner(algo, members, seed, **overrides):
 
 
 def train(agent, sample, steps):
+    from spot.train import update_context
+
     history = []
     for step in range(steps):
-        history.append({key: value.clone() for key, value in agent.update(sample(), step).items()})
+        with update_context(DEVICE, "fp32", agent.config):  # as the trainer runs an update
+            metrics = agent.update(sample(), step)
+        history.append({key: value.clone() for key, value in metrics.items()})
     return history
 
 
@@ -99,9 +103,11 @@ def test_dropout_keeps_rate_and_expectation():
 
 
 @pytest.mark.slow
-def test_compiled_and_eager_losses_agree():
+@pytest.mark.parametrize("mode", ["default"] + (["reduce-overhead"] if DEVICE.type == "cuda"
+                                                else []))  # CUDA graphs: on a GPU only
+def test_compiled_and_eager_losses_agree(mode):
     eager, sample_eager = learner("td3_bc", 2, seed=0)
-    compiled, sample_compiled = learner("td3_bc", 2, seed=0, compile=True)
+    compiled, sample_compiled = learner("td3_bc", 2, seed=0, compile=True, compile_mode=mode)
     torch.manual_seed(7)
     first = train(eager, sample_eager, 6)
     torch.manual_seed(7)
@@ -137,3 +143,36 @@ def test_bench_rejects_unknown_precision():
 
     with pytest.raises(SpotError, match="precision"):
         make_step("td3_bc", precision="fp8")
+
+
+def test_bf16_updates_run_under_autocast_and_stay_close_to_fp32():
+    from spot.train import update_context
+
+    def losses(precision, steps=20):
+        agent, sample = learner("td3_bc", 1, seed=0)  # same init, same minibatches
+        history = []
+        for step in range(steps):
+            with update_context(DEVICE, precision, agent.config):
+                history.append(float(agent.update(sample(), step)["critic_loss"][0]))
+        return np.array(history)
+
+    fp32, bf16 = losses("fp32"), losses("bf16")
+    assert not np.array_equal(fp32, bf16)  # autocast took effect
+    np.testing.assert_allclose(bf16, fp32, rtol=0.1)
+
+
+def test_compile_mode_reaches_torch_compile(monkeypatch):
+    modes = []
+
+    def fake_compile(fn, **kwargs):
+        modes.append(kwargs.get("mode"))
+        return fn
+
+    monkeypatch.setattr(torch, "compile", fake_compile)
+    learner("spot", 1, seed=0, compile=True, compile_mode="reduce-overhead")
+    assert len(modes) >= 5 and set(modes) == {"reduce-overhead"}
+    from spot.config import config_from_dict
+    from spot.errors import SpotError
+
+    with pytest.raises(SpotError, match="unknown compile_mode 'fast'"):
+        config_from_dict(algorithm("td3_bc").Config, {"compile_mode": "fast"}, "td3_bc config")

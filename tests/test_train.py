@@ -243,3 +243,16 @@ def test_online_run_resumes_mid_episode_bit_for_bit(tmp_path):
     assert not (killed / "result.json").exists(), "the run finished before it was killed"
     subprocess.run([sys.executable, str(script), str(killed)], check=True)
     assert (killed / "metrics.csv").read_text() == (tmp_path / "whole" / "metrics.csv").read_text()
+
+
+def test_settings_added_later_keep_the_names_of_earlier_runs():
+    from spot.runs import config_hash, run_hash
+
+    current = config()
+    before = {"train": {k: v for k, v in current["train"].items() if k != "precision"},
+              "agent": {k: v for k, v in current["agent"].items() if k != "compile_mode"}}
+    assert run_hash(current) == run_hash(before) == config_hash(before)
+    assert run_hash(config(precision="bf16")) != run_hash(current)
+    assert run_hash(config(device="cuda")) == run_hash(current)
+    with pytest.raises(SpotError, match="unknown precision 'fp16'"):
+        config(precision="fp16")
