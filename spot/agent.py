@@ -188,13 +188,16 @@ class SPOT(CheckpointedAgent):
         fit_behavior(self.behavior, observations, actions, c.behavior, seeds[0], key, progress)
 
     def neg_log_density(self, obs: Tensor, action: Tensor) -> Tensor:
-        """-log pi_beta(a|s) estimate per member and sample, (K, B); gradient only into a."""
+        """-log pi_beta(a|s) estimate per member and sample, (K, B); gradient only into a.
+        Always in float32, also inside a bf16 update: the penalty's scale is the point."""
         c = self.config
-        if c.behavior_model == "gaussian":
-            return self.behavior.neg_log_density(obs, action)
-        if c.density == "iwae":
-            return self.behavior.iwae_neg_log_density(obs, action, c.num_samples)
-        return self.behavior.elbo_neg_log_density(obs, action, c.num_samples)
+        with torch.autocast(obs.device.type, enabled=False):
+            obs, action = obs.float(), action.float()
+            if c.behavior_model == "gaussian":
+                return self.behavior.neg_log_density(obs, action)
+            if c.density == "iwae":
+                return self.behavior.iwae_neg_log_density(obs, action, c.num_samples)
+            return self.behavior.elbo_neg_log_density(obs, action, c.num_samples)
 
     def lam_at(self, step: int) -> float:
         c = self.config

@@ -65,8 +65,8 @@ class TrainConfig:
     random_steps: int = 0
     buffer_capacity: int | None = None
     init_from: str | None = None  # fine-tuning: the offline run whose final state starts this one
-    # "bf16": the updates under bfloat16 autocast (opt-in; evaluation and the behaviour model's
-    # fit stay float32). Only worth it with hardware support (AMX, a GPU).
+    # "bf16": the updates under bfloat16 autocast (opt-in; evaluation, the behaviour model's
+    # fit and SPOT's density penalty stay float32). Unmeasured for speed and scores so far.
     precision: str = "fp32"
 
     def __post_init__(self):
@@ -126,7 +126,10 @@ def update_context(device: torch.device, precision: str, agent_config):
             and getattr(agent_config, "compile_mode", "default") == "reduce-overhead"):
         torch.compiler.cudagraph_mark_step_begin()
     dtype = PRECISIONS[precision]
-    return torch.autocast(device.type, dtype=dtype) if dtype else contextlib.nullcontext()
+    # No weight cache: an update that steps an optimiser and then runs the same network again
+    # (SAC's actor loss after the critic's step) must see the new weights.
+    return (torch.autocast(device.type, dtype=dtype, cache_enabled=False) if dtype
+            else contextlib.nullcontext())
 
 
 def check_device(name: str) -> torch.device:
@@ -295,6 +298,7 @@ class Trainer:
                 with update_context(device, t.precision, agent_config):
                     metrics = agent.update(sample(), step)
                 for key, value in metrics.items():
+                    value = value.float()  # bf16 metrics would lose the sum over a window
                     sums[key] = sums[key] + value if key in sums else value.clone()
                     counts[key] = counts.get(key, 0) + 1
             step += 1

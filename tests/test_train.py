@@ -256,3 +256,15 @@ def test_settings_added_later_keep_the_names_of_earlier_runs():
     assert run_hash(config(device="cuda")) == run_hash(current)
     with pytest.raises(SpotError, match="unknown precision 'fp16'"):
         config(precision="fp16")
+
+
+def test_a_bf16_run_trains_and_logs_float32_metrics_close_to_fp32(tmp_path):
+    fp32 = Trainer(config(steps=200, eval_every=100), tmp_path / "fp32", progress=False).fit()
+    bf16 = Trainer(config(steps=200, eval_every=100, precision="bf16"), tmp_path / "bf16",
+                   progress=False).fit()
+    assert bf16["status"] == "finished"
+    q = {name: pd.read_csv(tmp_path / name / "metrics.csv")["q_mean"].to_numpy()
+         for name in ("fp32", "bf16")}
+    assert np.isfinite(q["bf16"]).all() and not np.array_equal(q["bf16"], q["fp32"])
+    np.testing.assert_allclose(q["bf16"], q["fp32"], rtol=0.1, atol=0.05)
+    assert fp32["members"][0]["final_score"] is not None
