@@ -18,10 +18,10 @@ from torch import Tensor
 
 from spot.agents import Batch, CheckpointedAgent, register
 from spot.nets import (
-    COMPILE_MODES,
     Critics,
     DeterministicActor,
     adam,
+    check_compile_mode,
     compile_calls,
     soft_update,
 )
@@ -46,9 +46,7 @@ class TD3BCConfig:
     compile_mode: str = "default"  # torch.compile's mode; "reduce-overhead": CUDA graphs
 
     def __post_init__(self):
-        if self.compile_mode not in COMPILE_MODES:
-            raise ValueError(f"unknown compile_mode {self.compile_mode!r}; known: "
-                             f"{', '.join(COMPILE_MODES)}")
+        check_compile_mode(self.compile_mode)
 
 
 @register("td3_bc")

@@ -40,10 +40,10 @@ from torch import Tensor, nn
 from spot.agents import Batch, CheckpointedAgent, register
 from spot.behavior import BehaviorConfig, fit_behavior, make_behavior_model
 from spot.nets import (
-    COMPILE_MODES,
     Critics,
     DeterministicActor,
     adam,
+    check_compile_mode,
     compile_calls,
     soft_update,
 )
@@ -89,9 +89,7 @@ class SPOTConfig:
     compile_mode: str = "default"  # torch.compile's mode; "reduce-overhead": CUDA graphs
 
     def __post_init__(self):
-        if self.compile_mode not in COMPILE_MODES:
-            raise ValueError(f"unknown compile_mode {self.compile_mode!r}; known: "
-                             f"{', '.join(COMPILE_MODES)}")
+        check_compile_mode(self.compile_mode)
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown SPOT variant {self.variant!r}; known: {', '.join(VARIANTS)}")
         if self.variant == "gaussian":

@@ -13,7 +13,6 @@ Compare rates only as ratios measured on one machine in one run; these machines 
 """
 from __future__ import annotations
 
-import contextlib
 import platform
 import time
 from dataclasses import dataclass
@@ -28,9 +27,7 @@ from spot.config import config_from_dict
 from spot.envs import env_info, make_env
 from spot.errors import SpotError
 from spot.nets import adam
-from spot.train import Trainer, git_commit, update_context
-
-PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
+from spot.train import PRECISIONS, Trainer, autocast, git_commit, update_context
 
 
 @dataclass
@@ -54,13 +51,6 @@ def synthetic_tensors(rows: int, obs_dim: int, act_dim: int, max_action: float,
     return tuple(f.to(device) for f in fields)
 
 
-def _autocast(device: torch.device, precision: str):
-    dtype = PRECISIONS[precision]
-    if dtype is None:
-        return contextlib.nullcontext()
-    return torch.autocast(device.type, dtype=dtype)
-
-
 def make_step(algo: str, env: str = "halfcheetah", members: int = 1, device: str = "cpu",
               precision: str = "fp32", compile: bool = False, dataset_size: int = 1_000_000,
               overrides: dict | None = None, compile_mode: str = "default") -> StepSetup:
@@ -80,7 +70,7 @@ def make_step(algo: str, env: str = "halfcheetah", members: int = 1, device: str
 
         def step(iteration: int):
             indices = torch.randint(dataset_size, (members, config.batch_size), device=device)
-            with _autocast(device, precision):
+            with autocast(device, precision):
                 loss = model.loss(observations[indices], actions[indices])
             optimizer.zero_grad(set_to_none=True)
             loss.sum().backward()

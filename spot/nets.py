@@ -127,6 +127,12 @@ class Critics(nn.Module):
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune")
 
 
+def check_compile_mode(mode: str) -> None:
+    """Refuse a mode torch.compile does not have (agents' configs call it on construction)."""
+    if mode not in COMPILE_MODES:
+        raise ValueError(f"unknown compile_mode {mode!r}; known: {', '.join(COMPILE_MODES)}")
+
+
 def compile_calls(owner: object, *names: str, mode: str = "default") -> None:
     """Replace ``owner.<name>`` by its ``torch.compile``d version: a module's ``forward`` (in
     place, so state-dict keys do not change) or a bound method. Used behind agents' ``compile``
@@ -135,8 +141,7 @@ def compile_calls(owner: object, *names: str, mode: str = "default") -> None:
     replays CUDA graphs on a GPU (the trainer marks each step's start for them)."""
     import torch._inductor.config as inductor_config
 
-    if mode not in COMPILE_MODES:
-        raise ValueError(f"unknown compile_mode {mode!r}; known: {', '.join(COMPILE_MODES)}")
+    check_compile_mode(mode)
     inductor_config.fallback_random = True
     for name in names:
         target = getattr(owner, name)

@@ -125,9 +125,7 @@ class Cell:
     @property
     def run_label(self) -> str:
         """The run's method, dataset and seeds, for progress lines."""
-        seeds = self.config["train"]["seed"], self.config["train"]["members"]
-        seeds = f"s{seeds[0]}" if seeds[1] == 1 else f"s{seeds[0]}-{seeds[0] + seeds[1] - 1}"
-        return f"{self.method.key} {self.dataset} {seeds}"
+        return f"{self.method.key} {self.dataset} {_seeds_label(self.config['train'])}"
 
 
 def _check(values: dict, allowed: dict, where: str) -> None:
@@ -220,9 +218,13 @@ def runs_root() -> Path:
 def run_dir_for(config: dict) -> Path:
     train = config["train"]
     slug = re.sub(r"[^A-Za-z0-9.-]+", "_", train["dataset"].split("/")[-1]).strip("_")
-    seeds = (f"s{train['seed']}" if train["members"] == 1
-             else f"s{train['seed']}-{train['seed'] + train['members'] - 1}")
-    return runs_root() / f"{train['algo']}-{slug}-{seeds}-{run_hash(config)[:8]}"
+    return runs_root() / f"{train['algo']}-{slug}-{_seeds_label(train)}-{run_hash(config)[:8]}"
+
+
+def _seeds_label(train: dict) -> str:
+    """``s0`` for a one-member run, ``s0-4`` for seeds 0 to 4 packed into one."""
+    first, members = train["seed"], train["members"]
+    return f"s{first}" if members == 1 else f"s{first}-{first + members - 1}"
 
 
 def seed_groups(seeds: list[int], members: int, where: str = "profile") -> list[list[int]]:

@@ -119,17 +119,22 @@ def _set_rng_state(state: dict) -> None:
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
 
 
+def autocast(device: torch.device, precision: str):
+    """bfloat16 autocast for "bf16", nothing for "fp32". No weight cache: an update that steps
+    an optimiser and then runs the same network again (SAC's actor loss after the critic's
+    step) must see the new weights."""
+    dtype = PRECISIONS[precision]
+    return (torch.autocast(device.type, dtype=dtype, cache_enabled=False) if dtype
+            else contextlib.nullcontext())
+
+
 def update_context(device: torch.device, precision: str, agent_config):
-    """What each update runs in: bfloat16 autocast if asked for, and the start of a new CUDA
-    graph step when the agent's networks are compiled with mode "reduce-overhead"."""
+    """What each update runs in: `autocast`, and the start of a new CUDA graph step when the
+    agent's networks are compiled with mode "reduce-overhead"."""
     if (device.type == "cuda" and getattr(agent_config, "compile", False)
             and getattr(agent_config, "compile_mode", "default") == "reduce-overhead"):
         torch.compiler.cudagraph_mark_step_begin()
-    dtype = PRECISIONS[precision]
-    # No weight cache: an update that steps an optimiser and then runs the same network again
-    # (SAC's actor loss after the critic's step) must see the new weights.
-    return (torch.autocast(device.type, dtype=dtype, cache_enabled=False) if dtype
-            else contextlib.nullcontext())
+    return autocast(device, precision)
 
 
 def check_device(name: str) -> torch.device:
