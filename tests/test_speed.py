@@ -45,7 +45,7 @@ def final_critic_loss(history, last=50):
     return torch.stack([h["critic_loss"] for h in history[-last:]]).mean(0).cpu().numpy()
 
 
-@pytest.mark.parametrize("algo", ["td3_bc", "spot"])
+@pytest.mark.parametrize("algo", ["td3_bc", "spot", "sac"])
 def test_members_match_single_runs_statistically(algo):
     """Member k of an 8-member run is distributed like a K = 1 run with another seed: the mean
     critic loss after 150 steps agrees within 4 standard errors, and so does its spread."""
