@@ -112,6 +112,7 @@ class RunDir:
         self.metrics_path = self.path / "metrics.csv"
         self.checkpoint_path = self.path / "checkpoint.pt"
         self.result_path = self.path / "result.json"
+        self.failed_path = self.path / "failed.json"
 
     def claim(self, config: dict) -> str:
         """Write ``config.json``, or check that the directory already holds this very run."""
@@ -134,3 +135,14 @@ class RunDir:
 
     def write_result(self, result: dict) -> None:
         atomic_write_text(self.result_path, json.dumps(result, indent=2, sort_keys=True) + "\n")
+
+    def failure(self) -> str | None:
+        """Why the run failed, if the engine recorded a failure (``failed.json``)."""
+        if self.failed_path.is_file():
+            return json.loads(self.failed_path.read_text())["reason"]
+        return None
+
+    def record_failure(self, reason: str, details: str) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.failed_path, json.dumps(
+            {"reason": reason, "traceback": details}, indent=2) + "\n")

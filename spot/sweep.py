@@ -16,7 +16,6 @@ same numbers, so packed and unpacked runs live in different directories.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import re
 import sys
@@ -31,7 +30,7 @@ import yaml
 
 from spot.errors import SpotError
 from spot.paths import REPRODUCTIONS
-from spot.runs import RunDir, atomic_write_text, run_hash
+from spot.runs import RunDir, run_hash
 
 SPEC_KEYS = {"name": str, "title": str, "description": str, "methods": list, "datasets": list,
              "hyperparameters": dict, "paper": dict, "profiles": dict, "figure": str,
@@ -117,7 +116,7 @@ class Cell:
         result = self.result()
         if result is not None:
             return "diverged" if result["diverged"] else "finished"
-        if (self.run_dir / "failed.json").is_file():
+        if RunDir(self.run_dir).failure() is not None:
             return "failed"
         return ("interrupted" if RunDir(self.run_dir).checkpoint_path.is_file()
                 else "pending")
@@ -328,9 +327,7 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
         return Trainer(config, run_dir, progress=False).fit()
     except Exception as error:  # noqa: BLE001 - any failure of one run must not stop the grid
         reason = f"{type(error).__name__}: {error}".splitlines()[0]
-        Path(run_dir).mkdir(parents=True, exist_ok=True)
-        atomic_write_text(Path(run_dir) / "failed.json", json.dumps(
-            {"reason": reason, "traceback": traceback.format_exc()}, indent=2) + "\n")
+        RunDir(run_dir).record_failure(reason, traceback.format_exc())
         return {"status": "failed", "reason": reason}
 
 
@@ -371,7 +368,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     runs = list(first_cells.values())
     todo = [c for c in runs if c.status in ("pending", "interrupted", "failed")]
     for cell in todo:
-        (cell.run_dir / "failed.json").unlink(missing_ok=True)
+        RunDir(cell.run_dir).failed_path.unlink(missing_ok=True)
     total = len(runs)
     counts = {"done": total - len(todo), "running": 0, "failed": 0}
     started = time.monotonic()

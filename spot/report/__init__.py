@@ -37,9 +37,9 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
                "behavior_score": _zoo_behavior_level(cell.config, zoo_stats)}
         if cell.run_dir is not None and not cell.skipped:
             row["run_dir"] = str(cell.run_dir)
-            result_path, failed_path = cell.run_dir / "result.json", cell.run_dir / "failed.json"
-            if result_path.is_file():
-                result = json.loads(result_path.read_text())
+            run = RunDir(cell.run_dir)
+            result = run.result()
+            if result is not None:
                 member = result["members"][cell.member]
                 healthy = not member["diverged"] and member["final_score"] is not None
                 row |= {"score": member["final_score"] if healthy else np.nan,
@@ -52,8 +52,8 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
                         "processor": _machine_line(result.get("machine", {}))}
                 if member["diverged"]:
                     row["reason"] = f"diverged at step {member['diverged_at']:,}"
-            elif failed_path.is_file():
-                row["reason"] = json.loads(failed_path.read_text())["reason"]
+            elif run.failure() is not None:
+                row["reason"] = run.failure()
             else:
                 row["reason"] = _progress(cell.run_dir, cell.config, cell.member)
         rows.append(row)
