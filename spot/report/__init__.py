@@ -7,7 +7,6 @@ data source, machine, commit and dates the runs themselves recorded.
 from __future__ import annotations
 
 import functools
-import json
 from pathlib import Path
 
 import jinja2
