@@ -23,11 +23,11 @@ import torch
 
 from spot.agents import algorithm
 from spot.behavior import BehaviorConfig, make_behavior_model
-from spot.config import config_from_dict
+from spot.config import PRECISIONS, config_from_dict
 from spot.envs import env_info, make_env
 from spot.errors import SpotError
 from spot.nets import adam
-from spot.train import PRECISIONS, Trainer, autocast, git_commit, update_context
+from spot.train import Trainer, autocast, git_commit, update_context
 
 
 @dataclass

@@ -6,6 +6,7 @@ import json
 import re
 import sys
 
+from spot.config import COMPILE_MODES, PRECISIONS
 from spot.errors import SpotError
 
 
@@ -295,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--eval-episodes", type=int, default=10)
     train.add_argument("--log-every", type=int, default=1000)
     train.add_argument("--device", default="cpu")
-    train.add_argument("--precision", default="fp32", choices=("fp32", "bf16"),
+    train.add_argument("--precision", default="fp32", choices=PRECISIONS,
                        help="bf16: updates under bfloat16 autocast (opt-in; needs AMX or a GPU)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override an algorithm hyperparameter, e.g. --set alpha=5")
@@ -364,10 +365,10 @@ def build_parser() -> argparse.ArgumentParser:
     step.add_argument("--steps", type=int, default=1000)
     step.add_argument("--warmup", type=int, default=50)
     step.add_argument("--device", default="cpu")
-    step.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
+    step.add_argument("--precision", default="fp32", choices=PRECISIONS)
     step.add_argument("--compile", action="store_true", help="torch.compile the networks")
     step.add_argument("--compile-mode", default="default",
-                      choices=("default", "reduce-overhead", "max-autotune"),
+                      choices=COMPILE_MODES,
                       help="torch.compile's mode; reduce-overhead replays CUDA graphs on a GPU")
     step.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     step.add_argument("--json", action="store_true", help="print one JSON object")
@@ -387,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--env", default="halfcheetah")
     compare.add_argument("--steps", type=int, default=500)
     compare.add_argument("--rounds", type=int, default=3)
-    compare.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
+    compare.add_argument("--precision", default="fp32", choices=PRECISIONS)
     compare.add_argument("--compile", action="store_true")
     compare.add_argument("--threads", type=int)
     compare.add_argument("--json", action="store_true")

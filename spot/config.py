@@ -9,6 +9,11 @@ from typing import Any
 
 from spot.errors import SpotError
 
+# Names the command line offers before torch is imported; spot.train and spot.nets give them
+# their meaning.
+PRECISIONS = ("fp32", "bf16")
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune")
+
 
 def config_from_dict(cls, values: dict[str, Any], where: str = "config"):
     """Build dataclass ``cls`` from ``values``, rejecting unknown keys and wrong types."""

@@ -14,6 +14,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from spot.config import COMPILE_MODES
+
 
 class MemberLinear(nn.Module):
     """K independent affine maps, initialised like ``nn.Linear`` (U(+-1/sqrt(in)))."""
@@ -122,9 +124,6 @@ class Critics(nn.Module):
             else:
                 x = layer(x)
         return x.squeeze(-1)
-
-
-COMPILE_MODES = ("default", "reduce-overhead", "max-autotune")
 
 
 def check_compile_mode(mode: str) -> None:

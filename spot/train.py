@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from spot import data
 from spot.agents import Batch, algorithm
-from spot.config import config_from_dict
+from spot.config import PRECISIONS, config_from_dict
 from spot.data.scores import D4RL_REF_SCORES, normalize
 from spot.envs import env_info
 from spot.errors import SpotError
@@ -116,14 +116,14 @@ def _set_rng_state(state: dict) -> None:
         torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
 
 
-PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
+AUTOCAST_DTYPES = {"bf16": torch.bfloat16}  # the reduced PRECISIONS; fp32 runs no autocast
 
 
 def autocast(device: torch.device, precision: str):
     """bfloat16 autocast for "bf16", nothing for "fp32". No weight cache: an update that steps
     an optimiser and then runs the same network again (SAC's actor loss after the critic's
     step) must see the new weights."""
-    dtype = PRECISIONS[precision]
+    dtype = AUTOCAST_DTYPES.get(precision)
     return (torch.autocast(device.type, dtype=dtype, cache_enabled=False) if dtype
             else contextlib.nullcontext())
 
