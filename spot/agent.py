@@ -9,12 +9,16 @@ action (paper Eq. 8, with Q normalisation):
 The behaviour model (a VAE by default) is fitted first and cached. Table 7's ablations are
 values of ``variant``:
 
-- ``gaussian``: a tanh-Gaussian behaviour model supplies n (exact, in nats);
+- ``gaussian``: a tanh-Gaussian behaviour model supplies n: its exact -log density in nats,
+  multiplied by beta / (2 d_a) (``gaussian_units="elbo"``), the factor between nats and SPOT's
+  scaled ELBO, so that the released lambdas mean the same constraint for both models (the
+  ablation is not in the released code; ``gaussian_units="nats"`` leaves the nats as they are);
 - ``no_qnorm``: the actor loss without the division by mean |Q1|;
 - ``stochastic`` / ``stochastic_entropy``: SAC as the base learner (tanh-Gaussian actor, actor
-  and critic target updated every step, no target actor), n on sampled actions, no entropy in
-  the critic's backup; ``stochastic_entropy`` adds alpha * log pi(a|s) to the actor loss with
-  SAC's automatic temperature.
+  and critic target updated every step, no target actor, the actor's objective on min(Q1, Q2)
+  as in SAC), n on sampled actions, no entropy in the critic's backup; ``stochastic_entropy``
+  adds alpha * log pi(a|s) to the actor loss with SAC's automatic temperature. These variants
+  are not in the released code either; the choices here are SAC's.
 
 Where the authors' code differs from the paper, this follows the code:
 
@@ -23,6 +27,8 @@ Where the authors' code differs from the paper, this follows the code:
 - The default penalty is SPOT's scaled negative ELBO (see `spot.behavior`), not nats: the
   released per-dataset lambdas assume that scale.
 - Offline runs are stopped as diverged when the mean Q exceeds 1e4, as the authors' code does.
+- AntMaze rewards are shifted by ``reward_shift`` = -1 (the authors' r - 1: 0 at the goal, -1
+  elsewhere), offline and during fine-tuning alike.
 
 Online fine-tuning decays lambda linearly: lambda_t = lambda * max(lam_end, 1 - t / T), reaching
 ``lam_end`` x lambda at ``(1 - lam_end) T`` steps (``lam_decay_steps`` = T).
@@ -76,6 +82,8 @@ class SPOTConfig:
     batch_size: int = 256
     normalize_states: bool = True
     divergence_q: float = 1e4
+    reward_shift: float = 0.0  # added to every reward before the backup (AntMaze: -1)
+    gaussian_units: str = "elbo"  # gaussian variant: "elbo" (nats x beta / (2 d_a)) or "nats"
     lam_decay_steps: int | None = None  # online fine-tuning: T of the linear decay
     lam_end: float = 0.2
     exploration_noise: float = 0.1  # online: N(0, (0.1 max_action)^2) on the actor's action
@@ -94,6 +102,8 @@ class SPOTConfig:
             raise ValueError(f"unknown SPOT variant {self.variant!r}; known: {', '.join(VARIANTS)}")
         if self.variant == "gaussian":
             self.behavior_model = "gaussian"
+        if self.gaussian_units not in ("elbo", "nats"):
+            raise ValueError(f"unknown gaussian_units {self.gaussian_units!r}; known: elbo, nats")
 
     @property
     def stochastic(self) -> bool:
@@ -114,7 +124,8 @@ class SPOTConfig:
         defaults = {"lam": best[key]} if key in best else {}
         if key.startswith("antmaze"):
             defaults |= {"actor_lr": 1e-4, "actor_dropout": 0.0, "actor_init_w": 1e-3,
-                         "critic_init_w": 3e-3, "normalize_states": False}
+                         "critic_init_w": 3e-3, "normalize_states": False,
+                         "reward_shift": -1.0}
         return defaults
 
 
@@ -192,7 +203,8 @@ class SPOT(CheckpointedAgent):
         with torch.autocast(obs.device.type, enabled=False):
             obs, action = obs.float(), action.float()
             if c.behavior_model == "gaussian":
-                return self.behavior.neg_log_density(obs, action)
+                nats = self.behavior.neg_log_density(obs, action)
+                return nats * (c.beta / (2 * self.act_dim)) if c.gaussian_units == "elbo" else nats
             if c.density == "iwae":
                 return self.behavior.iwae_neg_log_density(obs, action, c.num_samples)
             return self.behavior.elbo_neg_log_density(obs, action, c.num_samples)
@@ -217,6 +229,8 @@ class SPOT(CheckpointedAgent):
         return -q_term + lam * neg_log_density.mean(dim=1)
 
     def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
+        if self.config.reward_shift:
+            batch = batch._replace(rewards=batch.rewards + self.config.reward_shift)
         if self.config.stochastic:
             return self._update_stochastic(batch, step)
         c = self.config
@@ -243,7 +257,7 @@ class SPOT(CheckpointedAgent):
             next_actions, _ = self.actor.sample(batch.next_observations)
         metrics = self._critic_step(batch, next_actions)  # no entropy in the backup
         actions, log_prob = self.actor.sample(batch.observations)
-        q = self.critic.q1(batch.observations, actions)
+        q = self.critic(batch.observations, actions).min(dim=1).values
         penalty = self.neg_log_density(batch.observations, actions)
         loss = self.actor_loss(q, penalty, self.lam_at(step))
         if c.variant == "stochastic_entropy":

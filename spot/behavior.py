@@ -169,11 +169,16 @@ def fit_behavior(model: nn.Module, observations: Tensor, actions: Tensor,
                  progress: bool = True, checkpoint_every: int = 5000) -> nn.Module:
     """Train ``model`` (members share the data, each its own minibatches) or load it from the
     cache; return it frozen. The cache is keyed by a hash of ``cache_key`` (dataset, config,
-    seeds); an interrupted fit resumes from its partial checkpoint. Training draws all its
-    randomness from its own generator seeded with ``seed``, so a run's result does not depend
-    on whether its behaviour model came from the cache. Runs of one grid that need the same
-    model at once (SPOT and its variants, in parallel workers) fit it once: the others wait.
+    seeds); an interrupted fit resumes from its partial checkpoint. The fit draws all its
+    randomness, the initial weights included, from its own generator seeded with ``seed``, so
+    the model is the same whichever agent or variant asks for it first, and a run's result
+    does not depend on whether its behaviour model came from the cache. Runs of one grid that
+    need the same model at once (SPOT and its variants, in parallel workers) fit it once: the
+    others wait.
     """
+    # "init": models fitted before the weights came from the fit's generator were initialised
+    # from the global one, after the agent's own networks; they keep their cache entries.
+    cache_key = cache_key | {"init": "fit_generator"}
     digest = config_hash(cache_key)
     directory = behavior_cache_dir()
     final = make_once(directory / f"{digest}.pt",
@@ -198,6 +203,10 @@ def _fit(model: nn.Module, observations: Tensor, actions: Tensor, config: Behavi
         optimizer.load_state_dict(state["optimizer"])
         generator.set_state(state["generator"].cpu())  # a state is a CPU tensor on any device
         step, history = state["step"], state.get("history", [])
+    else:
+        for module in model.modules():
+            if isinstance(module, MemberLinear):
+                module.reset_parameters(generator)
     members = next(model.parameters()).shape[0]
     loss_sum = torch.zeros(members, device=device)
     with tqdm(total=config.steps, initial=step, disable=not progress, unit="step",

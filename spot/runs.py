@@ -88,7 +88,8 @@ PLACEMENT = {"device": "cpu"}
 
 # Settings added after runs were recorded, with their defaults: at the default a setting is
 # left out of the hash, so that adding a knob does not rename the runs made before it.
-ADDED_LATER = {"train": {"precision": "fp32"}, "agent": {"compile_mode": "default"}}
+ADDED_LATER = {"train": {"precision": "fp32"},
+               "agent": {"compile_mode": "default", "reward_shift": 0.0, "gaussian_units": "elbo"}}
 
 
 def run_hash(config: dict) -> str:

@@ -124,12 +124,78 @@ def test_lambda_decays_linearly_to_its_floor():
     assert tiny_spot(lam=0.5).lam_at(10**6) == 0.5
 
 
-def test_gaussian_variant_uses_the_tanh_gaussian_density():
+def test_gaussian_variant_uses_the_tanh_gaussian_density_on_the_elbo_scale():
+    """n = -log pi_beta(a|s) in nats times beta / (2 d_a), the factor between nats and SPOT's
+    scaled ELBO (so a released lambda means the same for both models); or plain nats."""
     agent = tiny_spot("gaussian")
     assert isinstance(agent.behavior, TanhGaussianBehavior)
     b = batch()
-    expected = -agent.behavior.log_density(b.observations, b.actions)
-    torch.testing.assert_close(agent.neg_log_density(b.observations, b.actions), expected)
+    nats = -agent.behavior.log_density(b.observations, b.actions)
+    torch.testing.assert_close(agent.neg_log_density(b.observations, b.actions),
+                               nats * 0.5 / (2 * ACT))
+    in_nats = tiny_spot("gaussian", gaussian_units="nats")
+    torch.testing.assert_close(in_nats.neg_log_density(b.observations, b.actions), nats)
+
+
+def test_reward_shift_moves_the_backup_by_the_shift():
+    """AntMaze's r - 1: the critic's target is the shifted reward's, so its loss equals that
+    of an unshifted agent given rewards - 1."""
+    assert SPOTConfig.defaults_for("antmaze-umaze-v2")["reward_shift"] == -1.0
+    assert "reward_shift" not in SPOTConfig.defaults_for("zoo/hopper-medium")
+    b = batch()
+    torch.manual_seed(5)
+    shifted = tiny_spot(reward_shift=-1.0).update(b, step=0)["critic_loss"]
+    torch.manual_seed(5)
+    by_hand = tiny_spot().update(b._replace(rewards=b.rewards - 1.0), step=0)["critic_loss"]
+    torch.testing.assert_close(shifted, by_hand)
+    torch.manual_seed(5)
+    assert not torch.allclose(tiny_spot().update(b, step=0)["critic_loss"], shifted)
+
+
+def test_stochastic_actor_objective_is_on_the_smaller_critic():
+    """SAC as the base learner: the actor's Q term is min(Q1, Q2), not Q1 alone."""
+    agent = tiny_spot("stochastic")
+    b = batch()
+    with torch.no_grad():  # make Q2 the smaller one everywhere
+        agent.critic.net.net[-1].bias[1::2] -= 100.0
+    sampled, seen = [], {}
+    sample, actor_loss = agent.actor.sample, agent.actor_loss
+
+    def recording_sample(obs):
+        sampled.append(sample(obs))
+        return sampled[-1]
+
+    def recording_loss(q, penalty, lam):
+        with torch.no_grad():  # the critic as the actor's step sees it
+            seen["q"], seen["both"] = q, agent.critic(b.observations, sampled[-1][0])
+        return actor_loss(q, penalty, lam)
+
+    agent.actor.sample, agent.actor_loss = recording_sample, recording_loss
+    agent.update(b, step=0)
+    torch.testing.assert_close(seen["q"], seen["both"].min(dim=1).values)
+    assert (seen["both"][:, 1] < seen["both"][:, 0]).all()
+
+
+def test_behaviour_model_is_the_same_whichever_variant_fits_it(tmp_path, monkeypatch):
+    """The behaviour model's initial weights come from the fit's own generator, not from the
+    global one after the agent's networks (whose draws differ by variant), so SPOT and the
+    stochastic variants share one cached model and get the same one when fitting it."""
+    class Data:  # what pretrain reads of a Dataset
+        name, view = "tiny", "qlearning"
+        observations = torch.randn(64, OBS).numpy()
+        actions = (torch.rand(64, ACT) * 2 - 1).numpy()
+
+        def __len__(self):
+            return 64
+
+    fitted = {}
+    for variant in ("spot", "stochastic"):
+        monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / variant))  # no cache shared
+        agent = tiny_spot(variant, behavior_steps=20)
+        agent.pretrain(Data(), lambda x: x, seeds=[0], progress=False)
+        fitted[variant] = agent.behavior.state_dict()
+    for key, value in fitted["spot"].items():
+        assert torch.equal(value, fitted["stochastic"][key]), key
 
 
 def test_stochastic_variants_differ_only_by_the_entropy_term():

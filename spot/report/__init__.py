@@ -150,7 +150,9 @@ def _cell_text(row: pd.Series, frame: pd.DataFrame) -> str:
     else:
         text = f"{row['mean']:.1f} ± {row['std']:.1f}"
         if row["n"] < len(subset):
-            text += f" ({int(row['n'])}/{len(subset)} seeds)"
+            diverged = int((subset["status"] == "diverged").sum())
+            text += (f" ({int(row['n'])}/{len(subset)} seeds"
+                     + (f"; {diverged} diverged" if diverged else "") + ")")
     if not pd.isna(row.get("paper_mean")):
         paper = f"paper {row['paper_mean']:.1f}"
         if not pd.isna(row["difference"]):
@@ -324,7 +326,10 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                  + (f"; trained {members} to a run on the member axis" if members > 1
                     else "") + ")",
         "cell_note": "Each cell: the reproduction's D4RL-normalised score at the last "
-                     "evaluation, mean ± std over seeds"
+                     "evaluation, mean ± std over seeds. A run whose mean Q estimate passed "
+                     "its divergence threshold is stopped there and marked diverged, not "
+                     "scored: a cell's mean is over the seeds that did not diverge and says "
+                     "how many did"
                      + ("; below it the paper's value and the difference (reproduction − "
                         "paper)." if spec.paper else "."),
         "data_sources": _joined(frame.get("data_source", [])) + f" (`{profile.data}`"
