@@ -46,6 +46,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_finetune(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from spot.config import parse_override
     from spot.runs import RunDir, run_hash
     from spot.train import TrainConfig, Trainer, resolve_config
 
@@ -58,12 +59,14 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         "init_from": str(source.path.resolve()), "eval_every": args.eval_every,
         "eval_episodes": args.eval_episodes, "log_every": min(args.log_every, args.eval_every),
         "buffer_capacity": min(2_000_000, source_rows(offline) + args.steps)})
-    overrides = offline["agent"] | {"lam_decay_steps": args.steps, "lam_end": args.lam_end}
+    overrides = offline["agent"] | {"lam_decay_steps": args.lam_decay_steps or args.steps,
+                                    "lam_end": args.lam_end}
     if args.discount is not None:
         overrides["discount"] = args.discount
     if train.algo != "spot":
         overrides = {k: v for k, v in overrides.items() if k not in ("lam_decay_steps",
                                                                       "lam_end")}
+    overrides |= dict(parse_override(text) for text in args.set)
     config = resolve_config(train, overrides)
     out = args.out or str(Path(args.source) / f"finetune-{run_hash(config)[:8]}")
     print(f"run directory: {out}", file=sys.stderr)
@@ -314,7 +317,12 @@ def build_parser() -> argparse.ArgumentParser:
     finetune.add_argument("--steps", type=int, required=True, help="online environment steps")
     finetune.add_argument("--lam-end", type=float, default=0.2,
                           help="lambda floor, as a fraction of its start (SPOT)")
+    finetune.add_argument("--lam-decay-steps", type=int, metavar="T",
+                          help="SPOT: lambda_t = lambda max(lam_end, 1 - t/T), so it reaches its "
+                               "floor at (1 - lam_end) T (default T: --steps)")
     finetune.add_argument("--discount", type=float, help="discount online (default: offline's)")
+    finetune.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                          help="override an agent setting online, e.g. --set exploration_noise=0.2")
     finetune.add_argument("--eval-every", type=int, default=5000)
     finetune.add_argument("--eval-episodes", type=int, default=10)
     finetune.add_argument("--log-every", type=int, default=1000)

@@ -219,6 +219,11 @@ def test_pretrain_only_then_finetune_from_a_finished_run(tmp_path, capsys):
     config = json.loads((tmp_path / "ft" / "config.json").read_text())
     assert config["agent"]["lam_decay_steps"] == 300 and config["train"]["online"]
     assert config["train"]["buffer_capacity"] == 2999 + 300
+    assert main(["finetune", "--from", str(out), "--steps", "100", "--eval-every", "100",
+                 "--eval-episodes", "2", "--lam-decay-steps", "400", "--set",
+                 "exploration_noise=0.2", "--out", str(tmp_path / "ft2"), "--quiet"]) == 0
+    agent = json.loads((tmp_path / "ft2" / "config.json").read_text())["agent"]
+    assert agent["lam_decay_steps"] == 400 and agent["exploration_noise"] == 0.2
 
 
 def test_online_run_resumes_mid_episode_bit_for_bit(tmp_path):
