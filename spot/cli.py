@@ -232,7 +232,7 @@ def cmd_datasets_train_behavior(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     for family in args.envs:
         print(f"SAC behaviour run: {behavior_run_dir(family)}", file=sys.stderr)
-        result = train_behavior(family, progress=not args.quiet)
+        result = train_behavior(family, args.steps, progress=not args.quiet)
         print(json.dumps({"env": result["env"], "steps": result["steps"],
                           "final_return": result["members"][0]["final_return"]}))
     return 0
@@ -419,7 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
     listing = datasets_commands.add_parser("list", help="zoo datasets and their state")
     listing.set_defaults(func=cmd_datasets_list)
     select = datasets_commands.add_parser(
-        "select", help="ship the medium and expert snapshots of finished SAC runs")
+        "select", help="ship the medium and expert snapshots of SAC runs (expert: finished "
+                       "runs, at D4RL's expert level)")
     select.add_argument("envs", nargs="+", metavar="ENV")
     select.set_defaults(func=cmd_datasets_select)
     verify = datasets_commands.add_parser(
@@ -431,6 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
     behavior = datasets_commands.add_parser(
         "train-behavior", help="run (or resume) the SAC runs behind the zoo's datasets")
     behavior.add_argument("envs", nargs="+", metavar="ENV", help="hopper, walker2d, halfcheetah")
+    behavior.add_argument("--steps", type=int,
+                          help="SAC steps (default: the run's recorded budget; more extends a "
+                               "run, also a finished one, from its last checkpoint)")
     behavior.add_argument("--threads", type=int, help="torch threads (1 to run envs side by side)")
     behavior.add_argument("--quiet", action="store_true")
     behavior.set_defaults(func=cmd_datasets_train_behavior)

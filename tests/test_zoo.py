@@ -42,16 +42,73 @@ def behavior_run(tmp_path, monkeypatch):
         "terminals": torch.as_tensor(terminals)[None], "timeouts": torch.zeros(1, n)}}
     torch.save({"buffer": buffer, "step": n, "elapsed_s": 600.0}, run / "checkpoint.pt")
     (run / "result.json").write_text("{}")
+    # Re-evaluation over more episodes (rollouts of these random actors would score ~0):
+    # 50k, second by its 5-episode score, is the better policy.
+    reevaluated = {40_000: 2900.0, 50_000: 3100.0, 30_000: 1500.0, 20_000: 1300.0,
+                   10_000: 300.0}
+    monkeypatch.setattr(zoo, "snapshot_return", lambda family, path, episodes: reevaluated[
+        int(path.stem.split("_")[1])])
     return run
 
 
-def test_select_ships_the_first_in_band_and_the_best_snapshot(behavior_run):
+def test_select_ships_the_first_in_band_and_the_best_reevaluated_snapshot(behavior_run):
     entry = zoo.select_policies("hopper")
     assert entry["policies"]["medium"]["step"] == 20_000
-    assert entry["policies"]["expert"]["step"] == 40_000
+    assert entry["policies"]["expert"]["step"] == 50_000  # not 40k, the best 5-episode score
+    assert entry["policies"]["expert"]["stochastic_return_reevaluated"] == 3100.0
+    assert entry["expert_selection"]["verdict"] == "shipped"
     assert entry["medium_replay"]["rows"] == 20_000
     assert entry["medium_replay"]["estimated_hours"] == pytest.approx(20_000 / 100 / 3600, abs=0.01)
     assert zoo.policy_path("hopper", "medium").is_file()
+
+
+def test_an_expert_below_the_expert_level_is_not_shipped(behavior_run, monkeypatch):
+    monkeypatch.setattr(zoo, "snapshot_return", lambda family, path, episodes: 2500.0)
+    entry = zoo.select_policies("hopper")  # 2500 is D4RL-normalised 77
+    assert "expert" not in entry["policies"] and not zoo.policy_path("hopper", "expert").exists()
+    assert "train-behavior hopper --steps" in entry["expert_selection"]["verdict"]
+
+
+def test_a_medium_policy_shipped_from_another_run_is_kept(behavior_run):
+    zoo.select_policies("hopper")
+    shipped = zoo.policy_path("hopper", "medium").read_bytes()
+    torch.manual_seed(99)  # this run's snapshot at the medium step differs from the shipped one
+    torch.save(TanhGaussianActor(1, 11, 3, 1.0).state_dict(),
+               behavior_run / "snapshots" / "step_00020000.pt")
+    entry = zoo.select_policies("hopper")
+    assert zoo.policy_path("hopper", "medium").read_bytes() == shipped
+    assert "differs from the run that made it" in entry["policies"]["medium"]["this_run"]
+    assert entry["medium_replay"]["rows"] == 20_000  # this run's own first in-band snapshot
+
+
+def test_a_behaviour_run_is_extended_not_restarted(behavior_run, monkeypatch):
+    import fcntl
+    import json
+
+    from spot import train
+    from spot.runs import RunDir, run_hash
+
+    old = zoo.behavior_run_config("hopper", 60_000)
+    (behavior_run / "config.json").write_text(json.dumps({"hash": run_hash(old), **old}))
+    state = torch.load(behavior_run / "checkpoint.pt", weights_only=False)
+    torch.save(state | {"hash": run_hash(old)}, behavior_run / "checkpoint.pt")
+    trained = []
+    monkeypatch.setattr(train, "Trainer", lambda config, path, progress: type(
+        "T", (), {"fit": lambda self: trained.append(config) or {}})())
+    zoo.train_behavior("hopper", progress=False)  # no --steps: the recorded budget
+    assert trained[-1]["train"]["steps"] == 60_000 and RunDir(behavior_run).result() == {}
+    zoo.train_behavior("hopper", steps=90_000, progress=False)
+    new = json.loads((behavior_run / "config.json").read_text())
+    assert new["train"]["steps"] == new["train"]["buffer_capacity"] == 90_000
+    assert torch.load(behavior_run / "checkpoint.pt", weights_only=False)["hash"] == new["hash"]
+    assert not (behavior_run / "result.json").exists()
+    assert json.loads(json.dumps(trained[-1])) == {k: v for k, v in new.items() if k != "hash"}
+    with pytest.raises(zoo.DatasetError, match="extended, not shortened"):
+        zoo.train_behavior("hopper", steps=70_000, progress=False)
+    with open(behavior_run / "train.lock", "a") as other:  # another process training it
+        fcntl.flock(other.fileno(), fcntl.LOCK_EX)
+        with pytest.raises(zoo.DatasetError, match="another process"):
+            zoo.train_behavior("hopper", progress=False)
 
 
 def test_expert_waits_for_the_finished_run(behavior_run):
@@ -72,6 +129,8 @@ def test_every_level_generates_in_d4rl_layout(behavior_run):
     with h5py.File(zoo.zoo_path("zoo/hopper-medium-expert", 1500)) as handle:
         cut = handle["metadata/medium_rows"][()]
         rows = len(handle["observations"])
+        assert len(handle["infos/qpos"]) == rows  # D4RL's stitch keeps the infos
+        assert handle["metadata/expert_behavior_step"][()] == 50_000
     assert 0 < cut <= 1500 and rows == min(3000, cut + 1500)
     replay = data.load("zoo/hopper-medium-replay", size=1500, view="transitions",
                        progress=False)

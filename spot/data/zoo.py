@@ -9,8 +9,9 @@ hold the MuJoCo state before the step and the behaviour policy's log-probability
 The recipe (specs/data.md section 8): one SAC run per environment (`train_behavior`), a policy
 snapshot and a stochastic evaluation every 10k steps; ``medium`` is 1M stochastic steps of the
 first snapshot whose stochastic return is in D4RL's medium band, ``medium-replay`` the run's
-replay buffer up to that snapshot, ``expert`` 1M stochastic steps of the best snapshot,
-``medium-expert`` medium cut at its last episode end followed by expert, and ``random`` 1M
+replay buffer up to that snapshot, ``expert`` 1M stochastic steps of the best snapshot
+(re-evaluated over 50 episodes, and only at D4RL's expert level: normalised 90 or more; a run
+short of it is extended with more steps), ``medium-expert`` medium cut at its last episode end followed by expert, and ``random`` 1M
 uniform-random steps. The chosen snapshots are shipped in ``reproductions/zoo/policies`` with a
 manifest, so medium, expert, medium-expert and random regenerate anywhere in minutes.
 """
@@ -42,6 +43,7 @@ from spot.runs import atomic_write_text, make_once
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 FULL_SIZE = 1_000_000
+INFO_KEYS = ("infos/qpos", "infos/qvel", "infos/action_log_probs")
 RECIPE_VERSION = 1
 LEVEL_SEEDS = {"random": 0, "medium": 1, "expert": 2}
 # D4RL's medium datasets average about these stochastic returns (specs/data.md, +-15%).
@@ -92,12 +94,12 @@ def zoo_unavailable(dataset_id: str, size: int | None = None) -> str | None:
         return None
     train = (f"spot datasets train-behavior {family}, then spot datasets select {family}")
     if level == "medium-replay":
-        medium = read_manifest()["envs"].get(family, {}).get("policies", {}).get("medium")
-        if medium is None:
+        stop = _medium_replay_rows(family)
+        if stop is None:
             return f"no medium snapshot for {family} in the zoo yet ({train})"
-        if _behavior_steps_done(family) < medium["step"]:
+        if _behavior_steps_done(family) < stop:
             return (f"{dataset_id} is not cached and needs the SAC run's buffer up to step "
-                    f"{medium['step']:,} (spot datasets train-behavior {family})")
+                    f"{stop:,} (spot datasets train-behavior {family})")
         return None
     halves = ["medium", "expert"] if level == "medium-expert" else [level]
     missing = [half for half in halves if not policy_path(family, half).is_file()
@@ -113,7 +115,7 @@ def _behavior_steps_done(family: str) -> int:
     if not (run / "checkpoint.pt").is_file():
         return 0
     if (run / "result.json").is_file():
-        return BEHAVIOR_STEPS[family]
+        return _recorded_steps(family)
     steps = [int(row["step"]) for row in _behavior_metrics(family)]  # evaluation steps
     checkpoint_every = behavior_run_config(family)["train"]["checkpoint_every"]
     return max((s for s in steps if s % checkpoint_every == 0), default=0)
@@ -125,10 +127,12 @@ BEHAVIOR_STEPS = {"hopper": 1_000_000, "walker2d": 1_000_000, "halfcheetah": 3_0
 BEHAVIOR_SEED = 0
 
 
-def behavior_run_config(family: str) -> dict:
+def behavior_run_config(family: str, steps: int | None = None) -> dict:
+    """The SAC run's config: ``steps`` (default: the recorded run's, else BEHAVIOR_STEPS) is a
+    budget, the buffer holds all of it, so a run extended to more steps is the same run."""
     from spot.train import TrainConfig, resolve_config
 
-    steps = BEHAVIOR_STEPS[family]
+    steps = steps or _recorded_steps(family) or BEHAVIOR_STEPS[family]
     return resolve_config(TrainConfig(
         algo="sac", env=family, online=True, steps=steps, random_steps=10_000,
         buffer_capacity=steps, seed=BEHAVIOR_SEED, eval_every=10_000, eval_episodes=5,
@@ -139,12 +143,71 @@ def behavior_run_dir(family: str) -> Path:
     return zoo_dir() / "behavior" / family
 
 
-def train_behavior(family: str, progress: bool = True) -> dict:
-    """Run (or resume) the SAC run of ``family``; its snapshots feed the zoo's datasets."""
+def _recorded_steps(family: str) -> int | None:
+    path = behavior_run_dir(family) / "config.json"
+    return json.loads(path.read_text())["train"]["steps"] if path.is_file() else None
+
+
+def train_behavior(family: str, steps: int | None = None, progress: bool = True) -> dict:
+    """Run (or resume) the SAC run of ``family``; its snapshots feed the zoo's datasets.
+
+    ``steps`` more than the run was started with extends it (a finished run goes on from its
+    last checkpoint): SAC has no schedule tied to the total, and the buffer never wraps, so
+    the extended run is the run that would have been trained to ``steps`` at once. One
+    process at a time trains a run; a second is refused.
+    """
+    from spot.runs import RunDir
     from spot.train import Trainer
 
     env_info(family)
-    return Trainer(behavior_run_config(family), behavior_run_dir(family), progress).fit()
+    run = RunDir(behavior_run_dir(family))
+    lock = run.path / "train.lock"
+    run.path.mkdir(parents=True, exist_ok=True)
+    with open(lock, "a") as handle:
+        if not _try_lock(handle):
+            raise DatasetError(f"{run.path} is being trained by another process already")
+        config = behavior_run_config(family, steps)
+        recorded = _recorded_steps(family)
+        if recorded is not None and config["train"]["steps"] != recorded:
+            _extend(run, family, config, recorded)
+        return Trainer(config, run.path, progress).fit()
+
+
+def _try_lock(handle) -> bool:
+    try:
+        import fcntl
+    except ImportError:  # no advisory locks on this platform: trust the user
+        return True
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+def _extend(run, family: str, config: dict, recorded: int) -> None:
+    """Re-point run ``run`` (trained for ``recorded`` steps) at the budget of ``config``:
+    config.json and the checkpoint take the new config's hash, result.json goes."""
+    from spot.runs import atomic_torch_save, run_hash
+
+    steps = config["train"]["steps"]
+    old = json.loads(run.config_path.read_text())
+    new = json.loads(json.dumps(config))  # as config.json holds it (lists, not tuples)
+    same = {**old["train"], "steps": steps, "buffer_capacity": steps}
+    if same != new["train"] or old["agent"] != new["agent"]:
+        raise DatasetError(f"{run.path} holds a SAC run of another config; move it away first")
+    if steps < recorded:
+        raise DatasetError(f"{run.path}: the run's budget is {recorded:,} steps; it can be "
+                           f"extended, not shortened (asked for {steps:,})")
+    digest = run_hash(config)
+    if run.checkpoint_path.is_file():
+        state = torch.load(run.checkpoint_path, map_location="cpu", weights_only=False)
+        state["hash"] = digest
+        atomic_torch_save(run.checkpoint_path, state)
+    atomic_write_text(run.config_path,
+                      json.dumps({"hash": digest, **config}, indent=2, sort_keys=True) + "\n")
+    run.result_path.unlink(missing_ok=True)
+    print(f"{family}: SAC run extended from {recorded:,} to {steps:,} steps")
 
 
 def uniform_random_policy(act_dim: int, max_action: float) -> Policy:
@@ -167,7 +230,7 @@ def rollout(env: gym.Env, policy: Policy, size: int, seed: int,
     data = env.unwrapped.data
     columns: dict[str, list] = {key: [] for key in (
         "observations", "next_observations", "actions", "rewards", "terminals", "timeouts",
-        "infos/qpos", "infos/qvel", "infos/action_log_probs")}
+        *INFO_KEYS)}
     rows = 0
     episode = 0
     with tqdm(total=size, desc=description, unit="step", disable=not progress,
@@ -292,33 +355,84 @@ def _behavior_metrics(family: str) -> list[dict]:
         return [row for row in csv.DictReader(handle) if row.get("eval_stochastic_return")]
 
 
+# The expert snapshot: the best few by their 5-episode training evaluation, evaluated again
+# over more episodes (the maximum of hundreds of noisy 5-episode scores flatters its winner),
+# and shipped only at D4RL's expert level.
+EXPERT_CANDIDATES = 10
+EXPERT_EPISODES = 50
+EXPERT_MIN_SCORE = 90.0
+
+
+def _file_sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def snapshot_return(family: str, path: Path, episodes: int) -> float:
+    """Mean stochastic return of a snapshot over ``episodes`` seeded episodes (other seeds
+    than the training run's evaluations)."""
+    from spot.evaluate import Evaluator
+
+    policy = SnapshotPolicy(path, family)
+    evaluator = Evaluator(family, episodes, seeds=[1])
+    try:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(1)
+            return float(evaluator(policy.batch_sample).mean())
+    finally:
+        evaluator.close()
+
+
 def select_policies(family: str) -> dict:
     """Pick the medium and expert snapshots of ``family``'s SAC run and ship them.
 
     medium: the first snapshot whose stochastic return (5 episodes) lies in the D4RL medium
-    band; expert, once the run has finished: the snapshot with the best stochastic return.
-    Copies them into ``reproductions/zoo/policies`` and records them in the manifest.
+    band. A medium policy shipped already (from an earlier run whose snapshot differs from
+    this one's) is kept, as are the datasets made from it; this run's own first in-band
+    snapshot then marks where its buffer becomes medium-replay. expert, once the run has
+    finished: of the EXPERT_CANDIDATES snapshots with the best 5-episode return, the best over
+    EXPERT_EPISODES episodes, shipped only if its D4RL-normalised score reaches
+    EXPERT_MIN_SCORE (otherwise the entry says so, and how to train on).
     """
     rows = _behavior_metrics(family)
     low, high = MEDIUM_BAND[family]
-    chosen = {}
-    medium = next((r for r in rows if low <= float(r["eval_stochastic_return"]) <= high), None)
-    if medium is not None:
-        chosen["medium"] = medium
-    if rows and (behavior_run_dir(family) / "result.json").is_file():
-        chosen["expert"] = max(rows, key=lambda r: float(r["eval_stochastic_return"]))
+    snapshots = behavior_run_dir(family) / "snapshots"
     manifest = read_manifest()
     entry = manifest["envs"].setdefault(family, {})
+    shipped = entry.get("policies", {})
+    chosen = {}
+    in_band = next((r for r in rows if low <= float(r["eval_stochastic_return"]) <= high), None)
+    medium_step = int(in_band["step"]) if in_band else None
+    if "medium" in shipped and policy_path(family, "medium").is_file():
+        own = snapshots / f"step_{shipped['medium']['step']:08d}.pt"
+        same = own.is_file() and _file_sha(own) == shipped["medium"]["sha256"]
+        if same:
+            medium_step = shipped["medium"]["step"]
+        shipped["medium"]["this_run"] = (
+            "made it" if same else
+            f"differs from the run that made it (its snapshot at step "
+            f"{shipped['medium']['step']:,} "
+            f"{'has another checksum' if own.is_file() else 'is not there'}); "
+            f"the shipped policy and its datasets are kept")
+    elif in_band is not None:
+        chosen["medium"] = in_band
+    finished = (behavior_run_dir(family) / "result.json").is_file()
+    if rows and finished:
+        expert = _choose_expert(family, rows, snapshots)
+        entry["expert_selection"] = expert
+        if expert["normalized_score"] >= EXPERT_MIN_SCORE:
+            chosen["expert"] = next(r for r in rows if int(r["step"]) == expert["step"])
+            chosen["expert"]["reevaluated"] = expert
     entry["behavior_run"] = {
         "config": behavior_run_config(family), "steps_trained": int(rows[-1]["step"]) if rows
         else 0, "medium_band": [low, high],
-        "selection": "medium: first snapshot whose 5-episode stochastic return is in the band; "
-                     "expert: the snapshot with the best 5-episode stochastic return"}
+        "selection": f"medium: first snapshot whose 5-episode stochastic return is in the "
+                     f"band; expert: of the {EXPERT_CANDIDATES} snapshots with the best "
+                     f"5-episode stochastic return, the best over {EXPERT_EPISODES} episodes, "
+                     f"if its D4RL-normalised score is at least {EXPERT_MIN_SCORE:g}"}
     checkpoint = behavior_run_dir(family) / "checkpoint.pt"
-    if "medium" in chosen and checkpoint.is_file():
+    if medium_step is not None and checkpoint.is_file():
         state = torch.load(checkpoint, map_location="cpu", weights_only=False)
         rate = state["step"] / max(state["elapsed_s"], 1e-9)
-        medium_step = int(chosen["medium"]["step"])
         entry["medium_replay"] = {
             "rows": medium_step, "behavior_steps_per_s": round(rate, 1),
             "how": f"rerun the recorded SAC run (spot datasets train-behavior {family}) to "
@@ -331,15 +445,32 @@ def select_policies(family: str) -> dict:
         step = int(row["step"])
         target = policy_path(family, level)
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(behavior_run_dir(family) / "snapshots" / f"step_{step:08d}.pt", target)
+        shutil.copyfile(snapshots / f"step_{step:08d}.pt", target)
         entry.setdefault("policies", {})[level] = {
-            "file": str(target.relative_to(ASSETS)), "step": step,
-            "sha256": hashlib.sha256(target.read_bytes()).hexdigest(),
+            "file": str(target.relative_to(ASSETS)), "step": step, "sha256": _file_sha(target),
             "stochastic_return_5ep": float(row["eval_stochastic_return"]),
             "deterministic_return_5ep": float(row["eval_return"]),
-            "stochastic_score_5ep": float(row["eval_stochastic_score"])}
+            "stochastic_score_5ep": float(row["eval_stochastic_score"])} | (
+            {"stochastic_return_reevaluated": row["reevaluated"]["return"],
+             "episodes_reevaluated": EXPERT_EPISODES} if "reevaluated" in row else {})
     write_manifest(manifest)
     return entry
+
+
+def _choose_expert(family: str, rows: list[dict], snapshots: Path) -> dict:
+    ranked = sorted(rows, key=lambda r: float(r["eval_stochastic_return"]), reverse=True)
+    candidates = [int(r["step"]) for r in ranked
+                  if (snapshots / f"step_{int(r['step']):08d}.pt").is_file()][:EXPERT_CANDIDATES]
+    returns = {step: snapshot_return(family, snapshots / f"step_{step:08d}.pt",
+                                     EXPERT_EPISODES) for step in candidates}
+    best = max(returns, key=returns.get)
+    ref_min, ref_max = D4RL_REF_SCORES[family]
+    score = float(normalize(returns[best], ref_min, ref_max))
+    verdict = ("shipped" if score >= EXPERT_MIN_SCORE else
+               f"not shipped: below {EXPERT_MIN_SCORE:g}; train on with spot datasets "
+               f"train-behavior {family} --steps N (N above {int(rows[-1]['step']):,})")
+    return {"step": best, "return": returns[best], "normalized_score": score,
+            "candidates": {str(k): v for k, v in returns.items()}, "verdict": verdict}
 
 
 def _require_policy(dataset_id: str, family: str, level: str) -> Path:
@@ -362,16 +493,14 @@ def _collect(family: str, policy: Policy, size: int, seed: int, progress: bool,
 
 def _medium_replay(dataset_id: str, family: str, size: int | None) -> tuple[dict, dict]:
     """The SAC run's replay buffer up to the medium snapshot (the last ``size`` rows of it)."""
-    manifest = read_manifest()
-    medium = manifest["envs"].get(family, {}).get("policies", {}).get("medium")
+    stop = _medium_replay_rows(family)
     checkpoint = behavior_run_dir(family) / "checkpoint.pt"
-    if medium is None or not checkpoint.is_file():
+    if stop is None or not checkpoint.is_file():
         raise DatasetError(f"{dataset_id}: needs the SAC behaviour run's replay buffer "
                            f"({checkpoint}); regenerate it with: spot datasets train-behavior "
-                           f"{family} (it resumes; the medium snapshot is at step "
-                           f"{medium['step'] if medium else '?'})")
+                           f"{family} (it resumes; medium-replay ends at step "
+                           f"{stop if stop else '?'})")
     buffer = torch.load(checkpoint, map_location="cpu", weights_only=False)["buffer"]
-    stop = medium["step"]
     if buffer["size"] < stop:
         raise DatasetError(f"{dataset_id}: the behaviour run holds {buffer['size']} steps, "
                            f"the medium snapshot is at step {stop}")
@@ -382,19 +511,33 @@ def _medium_replay(dataset_id: str, family: str, size: int | None) -> tuple[dict
     return arrays, {"behavior_step": stop, "buffer_rows": [start, stop]}
 
 
+def _medium_replay_rows(family: str) -> int | None:
+    """Where the behaviour run's buffer ends as medium-replay: its first in-band snapshot
+    (the shipped medium policy's step when this run made it)."""
+    entry = read_manifest()["envs"].get(family, {})
+    if "medium_replay" in entry:
+        return entry["medium_replay"]["rows"]
+    medium = entry.get("policies", {}).get("medium")
+    return medium["step"] if medium else None
+
+
 def _medium_expert(family: str, size: int | None, progress: bool) -> tuple[dict, dict]:
     """D4RL's stitch_dataset: medium cut after its last episode end, then expert, <= 2x size."""
     parts = []
     for level in ("medium", "expert"):
         path = ensure_zoo(f"zoo/{family}-{level}", size, progress)
-        with h5py.File(path, "r") as handle:
-            parts.append({key: handle[key][()] for key in ROW_KEYS if key in handle})
+        with h5py.File(path, "r") as handle:  # rows and D4RL's infos/*, as stitch_dataset
+            parts.append({key: handle[key][()] for key in (*ROW_KEYS, *INFO_KEYS)
+                          if key in handle})
     medium, expert = parts
     ends = np.flatnonzero(medium["terminals"] | medium["timeouts"])
     cut = int(ends[-1]) + 1 if ends.size else 0
     cap = 2 * (size or FULL_SIZE)
     arrays = {key: np.concatenate([medium[key][:cut], expert[key]])[:cap] for key in medium}
-    return arrays, {"medium_rows": cut}
+    policies = read_manifest()["envs"].get(family, {}).get("policies", {})
+    steps = {f"{level}_behavior_step": policies[level]["step"] for level in ("medium", "expert")
+             if level in policies}
+    return arrays, {"medium_rows": cut, **steps}
 
 
 def generate(dataset_id: str, size: int | None = None, progress: bool = True) -> Path:
