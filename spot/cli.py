@@ -196,7 +196,7 @@ def cmd_datasets_select(args: argparse.Namespace) -> int:
     from spot.data.zoo import record_references, select_policies
 
     for family in args.envs:
-        entry = select_policies(family)
+        entry = select_policies(family, expert_now=args.expert_now)
         entry["references"] = record_references(family)
         print(json.dumps({family: entry.get("policies", {}), "references": entry["references"]},
                          indent=2))
@@ -422,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
         "select", help="ship the medium and expert snapshots of SAC runs (expert: finished "
                        "runs, at D4RL's expert level)")
     select.add_argument("envs", nargs="+", metavar="ENV")
+    select.add_argument("--expert-now", action="store_true",
+                        help="choose the expert among the snapshots so far, before the run ends")
     select.set_defaults(func=cmd_datasets_select)
     verify = datasets_commands.add_parser(
         "verify", help="recompute checksums and statistics of cached zoo files")

@@ -115,6 +115,8 @@ def test_expert_waits_for_the_finished_run(behavior_run):
     (behavior_run / "result.json").unlink()
     entry = zoo.select_policies("hopper")
     assert set(entry["policies"]) == {"medium"}
+    entry = zoo.select_policies("hopper", expert_now=True)  # reached the expert level early
+    assert entry["policies"]["expert"]["step"] == 50_000
 
 
 def test_every_level_generates_in_d4rl_layout(behavior_run):

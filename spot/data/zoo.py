@@ -11,9 +11,10 @@ snapshot and a stochastic evaluation every 10k steps; ``medium`` is 1M stochasti
 first snapshot whose stochastic return is in D4RL's medium band, ``medium-replay`` the run's
 replay buffer up to that snapshot, ``expert`` 1M stochastic steps of the best snapshot
 (re-evaluated over 50 episodes, and only at D4RL's expert level: normalised 90 or more; a run
-short of it is extended with more steps), ``medium-expert`` medium cut at its last episode end followed by expert, and ``random`` 1M
-uniform-random steps. The chosen snapshots are shipped in ``reproductions/zoo/policies`` with a
-manifest, so medium, expert, medium-expert and random regenerate anywhere in minutes.
+short of it is extended with more steps), ``medium-expert`` medium cut at its last episode end
+followed by expert, and ``random`` 1M uniform-random steps. The chosen snapshots are shipped
+in ``reproductions/zoo/policies`` with a manifest, so medium, expert, medium-expert and random
+regenerate anywhere in minutes.
 """
 from __future__ import annotations
 
@@ -382,7 +383,7 @@ def snapshot_return(family: str, path: Path, episodes: int) -> float:
         evaluator.close()
 
 
-def select_policies(family: str) -> dict:
+def select_policies(family: str, expert_now: bool = False) -> dict:
     """Pick the medium and expert snapshots of ``family``'s SAC run and ship them.
 
     medium: the first snapshot whose stochastic return (5 episodes) lies in the D4RL medium
@@ -391,7 +392,9 @@ def select_policies(family: str) -> dict:
     snapshot then marks where its buffer becomes medium-replay. expert, once the run has
     finished: of the EXPERT_CANDIDATES snapshots with the best 5-episode return, the best over
     EXPERT_EPISODES episodes, shipped only if its D4RL-normalised score reaches
-    EXPERT_MIN_SCORE (otherwise the entry says so, and how to train on).
+    EXPERT_MIN_SCORE (otherwise the entry says so, and how to train on). ``expert_now``
+    chooses the expert among the snapshots so far, before the run has finished (a run that
+    reached the expert level early need not train to its budget).
     """
     rows = _behavior_metrics(family)
     low, high = MEDIUM_BAND[family]
@@ -416,7 +419,7 @@ def select_policies(family: str) -> dict:
     elif in_band is not None:
         chosen["medium"] = in_band
     finished = (behavior_run_dir(family) / "result.json").is_file()
-    if rows and finished:
+    if rows and (finished or expert_now):
         expert = _choose_expert(family, rows, snapshots)
         entry["expert_selection"] = expert
         if expert["normalized_score"] >= EXPERT_MIN_SCORE:
