@@ -27,7 +27,7 @@ from spot.config import PRECISIONS, config_from_dict
 from spot.envs import env_info, make_env
 from spot.errors import SpotError
 from spot.nets import adam
-from spot.train import Trainer, autocast, git_commit, update_context
+from spot.train import LOADED_COMMIT, Trainer, autocast, update_context
 
 
 @dataclass
@@ -113,7 +113,7 @@ def _context(device: str) -> dict:
     return {"device": device, "threads": torch.get_num_threads(), "torch": torch.__version__,
             "machine": platform.processor() or platform.machine(),
             "cuda": torch.cuda.get_device_name() if torch.cuda.is_available()
-            and device.startswith("cuda") else None, "commit": git_commit()}
+            and device.startswith("cuda") else None, "commit": LOADED_COMMIT}
 
 
 def train_step(algo: str, env: str = "halfcheetah", members: int = 1, steps: int = 1000,

@@ -183,6 +183,11 @@ def git_commit() -> str | None:
     return commit + ("-dirty" if dirty.strip() else "")
 
 
+# The commit of the code this process runs: taken when the trainer is imported, because a
+# long-lived worker keeps the code it loaded while the checkout moves on under it.
+LOADED_COMMIT = git_commit()
+
+
 def machine() -> dict:
     return {"platform": platform.platform(), "processor": platform.processor() or None,
             "python": platform.python_version(), "torch": torch.__version__,
@@ -411,6 +416,6 @@ class Trainer:
             "normalized_score": float(np.mean(healthy)) if healthy else None,
             "behavior_score": float(behavior.mean()) if behavior.size else None,
             "wall_time_s": round(wall_time, 1), "steps_per_s": round(step / wall_time, 1),
-            "machine": machine(), "commit": git_commit(),
+            "machine": machine(), "commit": LOADED_COMMIT,
             "finished_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         }
