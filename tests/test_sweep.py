@@ -140,11 +140,14 @@ def test_spot_lambda_spec_shares_its_released_lambda_runs_with_spot_td3bc():
     spec, other = load_spec("spot_lambda"), load_spec("spot_td3bc")
     for profile in ("smoke", "quick", "paper"):
         cells = expand(spec, spec.profile(profile))
-        assert len(cells) == 3 * len(spec.profile(profile).seeds)
+        assert len(cells) == 3 * 2 * len(spec.profile(profile).seeds)
     quick = expand(spec, spec.profile("quick"))
-    assert {c.config["agent"]["lam"] for c in quick} == {0.2, 0.5, 1.0}
+    lams = {(c.dataset, c.method.key): c.config["agent"]["lam"] for c in quick}
+    assert lams[("walker2d-medium", "released")] == 0.2  # the released walker2d-medium lambda
+    assert lams[("hopper-medium", "released")] == 0.1
+    assert {lams[(d, "lam_1")] for d in spec.datasets} == {1.0}
     shared = {c.run_dir for c in expand(other, other.profile("quick"))
-              if c.method.key == "spot" and c.dataset == "walker2d-medium"}
+              if c.method.key == "spot" and c.dataset in spec.datasets}
     assert {c.run_dir for c in quick if c.method.key == "released"} == shared
 
 
