@@ -17,8 +17,10 @@ values of ``variant``:
 - ``stochastic`` / ``stochastic_entropy``: SAC as the base learner (tanh-Gaussian actor, actor
   and critic target updated every step, no target actor, the actor's objective on min(Q1, Q2)
   as in SAC), n on sampled actions, no entropy in the critic's backup; ``stochastic_entropy``
-  adds alpha * log pi(a|s) to the actor loss with SAC's automatic temperature. These variants
-  are not in the released code either; the choices here are SAC's.
+  adds alpha * log pi(a|s) to the actor loss with SAC's automatic temperature (the term is
+  added to the Q-normalised objective as it is: the temperature adapts to that scale, towards
+  SAC's target entropy -dim(A)). These variants are not in the released code either; the
+  choices here are SAC's.
 
 Where the authors' code differs from the paper, this follows the code:
 
