@@ -68,7 +68,12 @@ class ReplayBuffer:
                 "data": {key: value[:, :self.size].clone() for key, value in self.data.items()}}
 
     def load_state_dict(self, state: dict) -> None:
-        self.size, self.pointer = state["size"], state["pointer"]
+        """Load a saved buffer, also into a larger capacity (an extended run): the rows fill
+        the front and new rows go after them, whatever ring position the saved buffer had."""
+        if state["size"] > self.capacity:
+            raise ValueError(f"a buffer of {state['size']} rows does not fit {self.capacity}")
+        self.size = state["size"]
+        self.pointer = state["pointer"] if self.size == self.capacity else self.size
         for key, value in state["data"].items():
             self.data[key][:, :self.size] = value
 

@@ -88,6 +88,8 @@ PLACEMENT = {"device": "cpu"}
 
 # Settings added after runs were recorded, with their defaults: at the default a setting is
 # left out of the hash, so that adding a knob does not rename the runs made before it.
+# (gaussian_units and the stochastic variants' min(Q1, Q2), and the behaviour models' own
+# initialisation, changed what those runs compute on 2026-12-13, before any was recorded.)
 ADDED_LATER = {"train": {"precision": "fp32"},
                "agent": {"compile_mode": "default", "reward_shift": 0.0, "gaussian_units": "elbo"}}
 

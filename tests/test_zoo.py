@@ -72,13 +72,48 @@ def test_an_expert_below_the_expert_level_is_not_shipped(behavior_run, monkeypat
 def test_a_medium_policy_shipped_from_another_run_is_kept(behavior_run):
     zoo.select_policies("hopper")
     shipped = zoo.policy_path("hopper", "medium").read_bytes()
-    torch.manual_seed(99)  # this run's snapshot at the medium step differs from the shipped one
+    zoo.generate("zoo/hopper-medium-replay", progress=False)
+    zoo.record("zoo/hopper-medium-replay")
+    # Another run: its snapshot at the medium step differs, and it reaches the band at 30k.
+    torch.manual_seed(99)
     torch.save(TanhGaussianActor(1, 11, 3, 1.0).state_dict(),
                behavior_run / "snapshots" / "step_00020000.pt")
+    metrics = (behavior_run / "metrics.csv").read_text().replace(",1300.0,", ",900.0,")
+    (behavior_run / "metrics.csv").write_text(metrics)
     entry = zoo.select_policies("hopper")
     assert zoo.policy_path("hopper", "medium").read_bytes() == shipped
+    assert entry["policies"]["medium"]["step"] == 20_000
     assert "differs from the run that made it" in entry["policies"]["medium"]["this_run"]
-    assert entry["medium_replay"]["rows"] == 20_000  # this run's own first in-band snapshot
+    assert entry["medium_replay"]["rows"] == 30_000  # this run's own first in-band snapshot
+    # the old run's medium-replay is gone from the cache and the manifest
+    assert not zoo.zoo_path("zoo/hopper-medium-replay").exists()
+    assert "zoo/hopper-medium-replay" not in zoo.read_manifest()["datasets"]
+
+
+def test_a_shipped_expert_is_kept(behavior_run, monkeypatch):
+    zoo.select_policies("hopper")
+    monkeypatch.setattr(zoo, "snapshot_return", lambda *args: pytest.fail("re-evaluated"))
+    entry = zoo.select_policies("hopper")
+    assert entry["policies"]["expert"]["step"] == 50_000 and "kept" in entry["policies"]["expert"]
+
+
+def test_a_saved_buffer_loads_into_a_larger_one_and_appends_after_its_rows():
+    """An extended run: the finished run's buffer was full (its ring position back at 0)."""
+    from spot.online import ReplayBuffer
+
+    small = ReplayBuffer(1, 4, 2, 1, torch.device("cpu"))
+    for i in range(4):
+        small.add(observations=torch.full((1, 2), float(i)), actions=torch.zeros(1, 1),
+                  rewards=torch.zeros(1), next_observations=torch.zeros(1, 2),
+                  terminals=torch.zeros(1), timeouts=torch.zeros(1))
+    assert small.pointer == 0
+    large = ReplayBuffer(1, 6, 2, 1, torch.device("cpu"))
+    large.load_state_dict(small.state_dict())
+    large.add(observations=torch.full((1, 2), 9.0), actions=torch.zeros(1, 1),
+              rewards=torch.zeros(1), next_observations=torch.zeros(1, 2),
+              terminals=torch.zeros(1), timeouts=torch.zeros(1))
+    assert large.data["observations"][0, :, 0].tolist() == [0, 1, 2, 3, 9, 0]
+    assert large.size == 5
 
 
 def test_a_behaviour_run_is_extended_not_restarted(behavior_run, monkeypatch):
@@ -89,6 +124,7 @@ def test_a_behaviour_run_is_extended_not_restarted(behavior_run, monkeypatch):
     from spot.runs import RunDir, run_hash
 
     old = zoo.behavior_run_config("hopper", 60_000)
+    del old["train"]["precision"]  # recorded before the setting existed (its hash is the same)
     (behavior_run / "config.json").write_text(json.dumps({"hash": run_hash(old), **old}))
     state = torch.load(behavior_run / "checkpoint.pt", weights_only=False)
     torch.save(state | {"hash": run_hash(old)}, behavior_run / "checkpoint.pt")

@@ -192,22 +192,23 @@ def _extend(run, family: str, config: dict, recorded: int) -> None:
     from spot.runs import atomic_torch_save, run_hash
 
     steps = config["train"]["steps"]
-    old = json.loads(run.config_path.read_text())
-    new = json.loads(json.dumps(config))  # as config.json holds it (lists, not tuples)
-    same = {**old["train"], "steps": steps, "buffer_capacity": steps}
-    if same != new["train"] or old["agent"] != new["agent"]:
+    old = {k: v for k, v in json.loads(run.config_path.read_text()).items() if k != "hash"}
+    extended = old | {"train": old["train"] | {"steps": steps, "buffer_capacity": steps}}
+    digest = run_hash(config)
+    if run_hash(extended) != digest:  # by hash: settings added later keep old runs' names
         raise DatasetError(f"{run.path} holds a SAC run of another config; move it away first")
     if steps < recorded:
         raise DatasetError(f"{run.path}: the run's budget is {recorded:,} steps; it can be "
                            f"extended, not shortened (asked for {steps:,})")
-    digest = run_hash(config)
+    # result.json first: a run killed in between must not look finished at the new budget
+    # (rerunning the same command completes the extension).
+    run.result_path.unlink(missing_ok=True)
     if run.checkpoint_path.is_file():
         state = torch.load(run.checkpoint_path, map_location="cpu", weights_only=False)
         state["hash"] = digest
         atomic_torch_save(run.checkpoint_path, state)
     atomic_write_text(run.config_path,
                       json.dumps({"hash": digest, **config}, indent=2, sort_keys=True) + "\n")
-    run.result_path.unlink(missing_ok=True)
     print(f"{family}: SAC run extended from {recorded:,} to {steps:,} steps")
 
 
@@ -407,22 +408,32 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
     medium_step = int(in_band["step"]) if in_band else None
     if "medium" in shipped and policy_path(family, "medium").is_file():
         own = snapshots / f"step_{shipped['medium']['step']:08d}.pt"
-        same = own.is_file() and _file_sha(own) == shipped["medium"]["sha256"]
-        if same:
+        if not own.is_file():  # cannot tell yet whether this run is the one that made it
+            medium_step = None
+            shipped["medium"]["this_run"] = (f"has not reached step "
+                                             f"{shipped['medium']['step']:,} yet")
+        elif _file_sha(own) == shipped["medium"]["sha256"]:
             medium_step = shipped["medium"]["step"]
-        shipped["medium"]["this_run"] = (
-            "made it" if same else
-            f"differs from the run that made it (its snapshot at step "
-            f"{shipped['medium']['step']:,} "
-            f"{'has another checksum' if own.is_file() else 'is not there'}); "
-            f"the shipped policy and its datasets are kept")
+            shipped["medium"]["this_run"] = "made it"
+        else:
+            shipped["medium"]["this_run"] = (
+                f"differs from the run that made it (its snapshot at step "
+                f"{shipped['medium']['step']:,} has another checksum); the shipped policy and "
+                f"its datasets are kept, and medium-replay ends at this run's own first "
+                f"in-band snapshot")
+            if medium_step is None:  # this run is not at the medium level yet
+                entry.pop("medium_replay", None)
+                _forget_dataset(manifest, f"zoo/{family}-medium-replay")
     elif in_band is not None:
         chosen["medium"] = in_band
     finished = (behavior_run_dir(family) / "result.json").is_file()
-    if rows and (finished or expert_now):
+    if "expert" in shipped and policy_path(family, "expert").is_file():
+        shipped["expert"]["kept"] = (f"a shipped expert is kept; delete "
+                                     f"{policy_path(family, 'expert')} to choose again")
+    elif rows and (finished or expert_now):
         expert = _choose_expert(family, rows, snapshots)
         entry["expert_selection"] = expert
-        if expert["normalized_score"] >= EXPERT_MIN_SCORE:
+        if (expert["normalized_score"] or -np.inf) >= EXPERT_MIN_SCORE:
             chosen["expert"] = next(r for r in rows if int(r["step"]) == expert["step"])
             chosen["expert"]["reevaluated"] = expert
     entry["behavior_run"] = {
@@ -434,6 +445,8 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
                      f"if its D4RL-normalised score is at least {EXPERT_MIN_SCORE:g}"}
     checkpoint = behavior_run_dir(family) / "checkpoint.pt"
     if medium_step is not None and checkpoint.is_file():
+        if entry.get("medium_replay", {}).get("rows") not in (None, medium_step):
+            _forget_dataset(manifest, f"zoo/{family}-medium-replay")  # another run's buffer
         state = torch.load(checkpoint, map_location="cpu", weights_only=False)
         rate = state["step"] / max(state["elapsed_s"], 1e-9)
         entry["medium_replay"] = {
@@ -460,10 +473,21 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
     return entry
 
 
+def _forget_dataset(manifest: dict, dataset_id: str) -> None:
+    """Drop a dataset whose recipe input changed: its manifest entry and its cached file."""
+    if manifest["datasets"].pop(dataset_id, None) is not None or zoo_path(dataset_id).is_file():
+        print(f"{dataset_id}: its source changed; the cached file and manifest entry are "
+              f"dropped (regenerate it)")
+    zoo_path(dataset_id).unlink(missing_ok=True)
+
+
 def _choose_expert(family: str, rows: list[dict], snapshots: Path) -> dict:
     ranked = sorted(rows, key=lambda r: float(r["eval_stochastic_return"]), reverse=True)
     candidates = [int(r["step"]) for r in ranked
                   if (snapshots / f"step_{int(r['step']):08d}.pt").is_file()][:EXPERT_CANDIDATES]
+    if not candidates:
+        return {"step": None, "normalized_score": None,
+                "verdict": f"not shipped: no snapshots in {snapshots}"}
     returns = {step: snapshot_return(family, snapshots / f"step_{step:08d}.pt",
                                      EXPERT_EPISODES) for step in candidates}
     best = max(returns, key=returns.get)
