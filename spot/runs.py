@@ -46,20 +46,26 @@ def atomic_torch_save(path: Path, state) -> None:
 
 
 @contextmanager
-def exclusive_lock(path: Path) -> Iterator[None]:
+def exclusive_lock(path: Path, wait: bool = True) -> Iterator[bool]:
     """Hold an exclusive advisory lock on ``path`` (created if missing) for the block. Another
     process (or another handle in this one) that asks for it waits; the OS releases it when its
     holder dies, so a killed run never leaves it stuck. Guards work that several runs of one
     grid may need at once (a zoo dataset, a behaviour model): one does it, the others wait and
-    then find it done. Not re-entrant: taking it again while holding it waits forever."""
+    then find it done. Not re-entrant: taking it again while holding it waits forever.
+    ``wait=False`` does not wait: the block gets False when another holder has the lock (and
+    True when it got it)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    if fcntl is None:
-        yield
+    if fcntl is None:  # no advisory locks on this platform
+        yield True
         return
     with open(path, "a") as handle:
-        fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
         try:
-            yield
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
         finally:
             fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 

@@ -116,10 +116,10 @@ class Cell:
         result = self.result()
         if result is not None:
             return "diverged" if result["diverged"] else "finished"
-        if RunDir(self.run_dir).failure() is not None:
+        run = RunDir(self.run_dir)
+        if run.failure() is not None:
             return "failed"
-        return ("interrupted" if RunDir(self.run_dir).checkpoint_path.is_file()
-                else "pending")
+        return "interrupted" if run.checkpoint_path.is_file() else "pending"
 
     @property
     def run_label(self) -> str:

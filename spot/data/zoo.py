@@ -157,33 +157,19 @@ def train_behavior(family: str, steps: int | None = None, progress: bool = True)
     the extended run is the run that would have been trained to ``steps`` at once. One
     process at a time trains a run; a second is refused.
     """
-    from spot.runs import RunDir
+    from spot.runs import RunDir, exclusive_lock
     from spot.train import Trainer
 
     env_info(family)
     run = RunDir(behavior_run_dir(family))
-    lock = run.path / "train.lock"
-    run.path.mkdir(parents=True, exist_ok=True)
-    with open(lock, "a") as handle:
-        if not _try_lock(handle):
+    with exclusive_lock(run.path / "train.lock", wait=False) as held:
+        if not held:
             raise DatasetError(f"{run.path} is being trained by another process already")
-        config = behavior_run_config(family, steps)
         recorded = _recorded_steps(family)
+        config = behavior_run_config(family, steps or recorded)
         if recorded is not None and config["train"]["steps"] != recorded:
             _extend(run, family, config, recorded)
         return Trainer(config, run.path, progress).fit()
-
-
-def _try_lock(handle) -> bool:
-    try:
-        import fcntl
-    except ImportError:  # no advisory locks on this platform: trust the user
-        return True
-    try:
-        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return False
-    return True
 
 
 def _extend(run, family: str, config: dict, recorded: int) -> None:
@@ -585,7 +571,7 @@ def generate(dataset_id: str, size: int | None = None, progress: bool = True) ->
                           progress, dataset_id)
         recipe = f"stochastic rollouts of the SAC {level} snapshot"
         extra = {"behavior_step": read_manifest()["envs"][family]["policies"][level]["step"],
-                 "policy_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+                 "policy_sha256": _file_sha(path)}
     elif level == "medium-replay":
         arrays, extra = _medium_replay(dataset_id, family, size)
         recipe = "replay buffer of the SAC run up to the medium snapshot"

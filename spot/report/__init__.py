@@ -51,8 +51,8 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
                         "processor": _machine_line(result.get("machine", {}))}
                 if member["diverged"]:
                     row["reason"] = f"diverged at step {member['diverged_at']:,}"
-            elif run.failure() is not None:
-                row["reason"] = run.failure()
+            elif (reason := run.failure()) is not None:
+                row["reason"] = reason
             else:
                 row["reason"] = _progress(cell.run_dir, cell.config, cell.member)
         rows.append(row)
