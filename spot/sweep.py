@@ -18,10 +18,12 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import string
 import sys
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -35,8 +37,11 @@ from spot.runs import RunDir, run_hash
 SPEC_KEYS = {"name": str, "title": str, "description": str, "methods": list, "datasets": list,
              "hyperparameters": dict, "paper": dict, "profiles": dict, "figure": str,
              "regression": dict}
+# A method's ``paper`` is the column prefix of a wide paper file (``spot`` for ``spot_mean`` and
+# ``spot_std``), or, for a long one (``dataset, score_mean, score_std`` and key columns), the
+# values of its key columns: ``{method: BCQ, knob: phi, value: 0.05}``.
 METHOD_KEYS = {"key": str, "algo": str, "label": str, "config": dict, "per_dataset": dict,
-               "paper": str}
+               "paper": (str, dict)}
 PROFILE_KEYS = {"description": str, "data": str, "size": int, "steps": int, "seeds": list,
                 "eval_every": int, "eval_episodes": int, "log_every": int, "agent": dict,
                 "members": int, "families": dict}
@@ -47,6 +52,8 @@ FAMILIES = ("halfcheetah", "hopper", "walker2d", "antmaze")
 PAPER_KEYS = {"file": str, "suffix": str, "seeds": int}
 REGRESSION_KEYS = {"tolerance": float, "expected_file": str}
 PROFILES = ("smoke", "quick", "paper")
+FIGURES = ("bars",)
+PLACEHOLDERS = ("env", "level")  # what a profile's ``data`` may name
 
 
 @dataclass
@@ -171,9 +178,10 @@ def _check(values: dict, allowed: dict, where: str) -> None:
     for key, value in values.items():
         if key not in allowed:
             raise SpotError(f"{where}: unknown key '{key}'; allowed: {', '.join(allowed)}")
-        if not isinstance(value, allowed[key]) or isinstance(value, bool) and allowed[key] is int:
-            raise SpotError(f"{where}: key '{key}' must be a {allowed[key].__name__}, "
-                            f"got {value!r}")
+        types = allowed[key] if isinstance(allowed[key], tuple) else (allowed[key],)
+        if not isinstance(value, types) or isinstance(value, bool) and int in types:
+            names = " or ".join(t.__name__ for t in types)
+            raise SpotError(f"{where}: key '{key}' must be a {names}, got {value!r}")
 
 
 def spec_path(name: str) -> Path:
@@ -215,7 +223,12 @@ def load_spec(name: str) -> Spec:
                                 "spec")
             if not isinstance(values, dict):
                 raise SpotError(f"{where}: per_dataset.{dataset} must be a mapping")
+        if any(m.key == method["key"] for m in methods):
+            raise SpotError(f"{where}: method key '{method['key']}' is used twice")
         methods.append(Method(**{"label": method["key"]} | method))
+    if raw.get("figure") is not None and raw["figure"] not in FIGURES:
+        raise SpotError(f"{path}: unknown figure '{raw['figure']}'; allowed: "
+                        f"{', '.join(FIGURES)}")
     profiles = {}
     for name_, profile in raw["profiles"].items():
         where = f"{path}: profiles.{name_}"
@@ -225,6 +238,7 @@ def load_spec(name: str) -> Spec:
         for key in ("data", "steps", "seeds"):
             if key not in profile:
                 raise SpotError(f"{where}: missing key '{key}'")
+        _check_profile_values(profile, where)
         for family, values in profile.get("families", {}).items():
             if family not in FAMILIES:
                 raise SpotError(f"{where}: unknown family '{family}' in families; allowed: "
@@ -235,6 +249,7 @@ def load_spec(name: str) -> Spec:
         profiles[name_] = Profile(name=name_, **profile)
         profiles[name_].description = profiles[name_].description.strip()  # YAML's folded ">"
     _check(raw.get("paper", {}), PAPER_KEYS, f"{path}: paper")
+    _check_paper(raw.get("paper", {}), methods, f"{path}: paper")
     _check(raw.get("regression", {}), REGRESSION_KEYS, f"{path}: regression")
     for dataset, values in raw.get("hyperparameters", {}).items():
         if dataset not in raw["datasets"]:
@@ -246,6 +261,85 @@ def load_spec(name: str) -> Spec:
     for profile in profiles.values():
         expand(spec, profile)  # resolving every config checks the methods' keys and values
     return spec
+
+
+def _check_profile_values(profile: dict, where: str) -> None:
+    """What the key types alone do not catch: seeds, step counts and the data pattern."""
+    seeds = profile["seeds"]
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                            for s in seeds):
+        raise SpotError(f"{where}: seeds must be a non-empty list of integers >= 0, got "
+                        f"{seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise SpotError(f"{where}: seeds repeat a seed: {seeds!r}")
+    for key in ("steps", "size", "eval_every", "eval_episodes", "log_every"):
+        if key in profile and profile[key] < 1:
+            raise SpotError(f"{where}: key '{key}' must be at least 1, got {profile[key]}")
+    try:
+        names = [name for _, name, _, _ in string.Formatter().parse(profile["data"]) if name]
+    except ValueError as error:
+        raise SpotError(f"{where}: data '{profile['data']}' is not a valid pattern "
+                        f"({error})") from None
+    unknown = [n for n in names if n not in PLACEHOLDERS]
+    if unknown:
+        raise SpotError(f"{where}: data '{profile['data']}' names {{{unknown[0]}}}; a data "
+                        f"pattern may name {', '.join('{' + p + '}' for p in PLACEHOLDERS)}")
+
+
+def _check_paper(paper: dict, methods: list[Method], where: str) -> None:
+    """The paper's file exists and has the values every method that names one points at."""
+    if "file" not in paper:
+        return
+    path = REPRODUCTIONS / paper["file"]
+    if not path.is_file():
+        raise SpotError(f"{where}: file '{paper['file']}' not found under {REPRODUCTIONS}")
+    table = read_paper_table(path)
+    if "dataset" not in table.columns:
+        raise SpotError(f"{where}: {paper['file']} has no 'dataset' column")
+    for method in methods:
+        if not method.paper:
+            continue
+        what = f"{where}: method '{method.key}' names paper {method.paper!r}, but {paper['file']}"
+        if isinstance(method.paper, str):
+            if f"{method.paper}_mean" not in table.columns:
+                known = sorted(c.removesuffix("_mean") for c in table.columns
+                               if c.endswith("_mean"))
+                raise SpotError(f"{what} has no column '{method.paper}_mean'; it has: "
+                                f"{', '.join(known)}")
+            continue
+        missing = [c for c in [*method.paper, "score_mean"] if c not in table.columns]
+        if missing:
+            raise SpotError(f"{what} has no column '{missing[0]}'; it has: "
+                            f"{', '.join(table.columns)}")
+        chosen = table[paper_rows(table, method.paper)]
+        if chosen.empty:
+            raise SpotError(f"{what} has no row with those values")
+        repeated = chosen["dataset"][chosen["dataset"].duplicated()]
+        if len(repeated):
+            raise SpotError(f"{what} has more than one row with those values for "
+                            f"{repeated.iloc[0]}; name more of its columns")
+
+
+def read_paper_table(path: Path):
+    import pandas as pd
+
+    return pd.read_csv(path)
+
+
+def paper_rows(table, selection: dict):
+    """Which rows of a long paper table a method's ``paper`` mapping selects."""
+    import numpy as np
+    import pandas as pd
+
+    chosen = pd.Series(True, index=table.index)
+    for column, value in selection.items():
+        values = table[column]
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and (
+                pd.api.types.is_numeric_dtype(values)):
+            chosen &= np.isclose(values.astype(float), float(value))
+        else:
+            chosen &= values.astype(str) == str(value)
+    return chosen
 
 
 _ROW = re.compile(rf"^({'|'.join(FAMILIES)})-(.+)$")
@@ -384,6 +478,8 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
 
     if threads:
         torch.set_num_threads(threads)
+    # An earlier attempt's failure stays on record until this attempt starts.
+    RunDir(run_dir).failed_path.unlink(missing_ok=True)
     try:
         return Trainer(config, run_dir, progress=False).fit()
     except Exception as error:  # noqa: BLE001 - any failure of one run must not stop the grid
@@ -412,6 +508,45 @@ def _eta(goal: int, at_start: int, now: int, elapsed_s: float) -> str:
     return f"{minutes:.0f} min" if minutes < 120 else f"{minutes / 60:.1f} h"
 
 
+def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: float,
+              counts: dict, show, finish) -> list[Cell]:
+    """Train ``queue`` in ``pool``, at most ``jobs`` runs submitted at a time (so every
+    submitted run is a running one). A worker process that dies (out of memory, killed)
+    breaks the pool: the runs it was training are recorded as failed, the rest of the queue
+    is returned for a new pool."""
+    queue, running = list(queue), {}
+    while queue or running:
+        while queue and len(running) < jobs:
+            cell = queue.pop(0)
+            running[pool.submit(_train_cell, cell.config, str(cell.run_dir), threads)] = cell
+            counts["running"] += 1
+            show(cell, "started")
+        done, _ = wait(running, timeout=heartbeat_s, return_when=FIRST_COMPLETED)
+        if not done:
+            show()  # a line now and then while long runs train
+        broken = False
+        for future in done:
+            cell = running.pop(future)
+            try:
+                result = future.result()
+            except BrokenProcessPool:
+                broken = True
+                result = _pool_broke(cell)
+            finish(cell, result)
+        if broken:  # the pool takes every run it was training down with it
+            for cell in running.values():
+                finish(cell, _pool_broke(cell))
+            return queue
+    return []
+
+
+def _pool_broke(cell: Cell) -> dict:
+    reason = ("a worker process died (out of memory or killed) while this run trained; it "
+              "resumes from its last checkpoint when the grid is run again")
+    RunDir(cell.run_dir).record_failure(reason, "")
+    return {"status": "failed", "reason": reason}
+
+
 def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
              stream=None, threads: int | None = None,
              heartbeat_s: float = 600.0) -> dict[str, int]:
@@ -428,8 +563,6 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
             first_cells.setdefault(cell.run_dir, cell)
     runs = list(first_cells.values())
     todo = [c for c in runs if c.status in ("pending", "interrupted", "failed")]
-    for cell in todo:
-        RunDir(cell.run_dir).failed_path.unlink(missing_ok=True)
     total = len(runs)
     counts = {"done": total - len(todo), "running": 0, "failed": 0}
     started = time.monotonic()
@@ -468,18 +601,11 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
             finish(cell, _train_cell(cell.config, str(cell.run_dir), threads))
     elif executor == "process":
         threads = threads or max(1, (os.cpu_count() or 1) // jobs)
-        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-            pending = {}
-            for cell in todo:
-                pending[pool.submit(_train_cell, cell.config, str(cell.run_dir), threads)] = cell
-                counts["running"] = min(len(pending), jobs)
-            while pending:
-                done, _ = wait(pending, timeout=heartbeat_s, return_when=FIRST_COMPLETED)
-                if not done:
-                    show()  # a line now and then while long runs train
-                for future in done:
-                    finish(pending.pop(future), future.result())
-                    counts["running"] = min(len(pending), jobs)
+        queue = list(todo)
+        while queue:  # one pool, or a new one after a worker process died
+            with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+                queue = _run_pool(pool, queue, jobs, threads, heartbeat_s, counts, show,
+                                  finish)
     else:
         raise SpotError(f"unknown executor {executor!r}; choose local or process")
     return counts

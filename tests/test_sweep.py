@@ -45,6 +45,14 @@ def tiny_spec(tmp_path, monkeypatch):
 
 
 FAMILIES_AT = "    eval_episodes: 2\n"
+FIRST = "methods:\n  - {key: td3_bc, algo: td3_bc, label: TD3+BC}"
+TABLE8 = "table8_constraint_strength.csv"
+
+
+def with_paper(file: str, paper: str) -> str:
+    """The tiny spec's first method compared with ``paper`` in the paper file ``file``."""
+    return (f"paper: {{file: paper/{file}, suffix: '-v2'}}\n"
+            + FIRST.replace("TD3+BC}", f"TD3+BC, paper: {paper}}}"))
 
 
 @pytest.mark.parametrize("old, new, message", [
@@ -60,12 +68,42 @@ FAMILIES_AT = "    eval_episodes: 2\n"
      "unknown family 'ant'"),
     (FAMILIES_AT, FAMILIES_AT + "    families: {hopper: {seeds: [3]}}\n",
      "families.hopper: unknown key 'seeds'"),
+    ("key: td3_bc_loose", "key: td3_bc", "method key 'td3_bc' is used twice"),
+    ("figure: bars", "figure: pie", "unknown figure 'pie'; allowed: bars"),
+    ("seeds: [0, 1]", "seeds: []", "seeds must be a non-empty list of integers"),
+    ("seeds: [0, 1]", "seeds: [0, one]", "seeds must be a non-empty list of integers"),
+    ("seeds: [0, 1]", "seeds: [1, 1]", "seeds repeat a seed"),
+    ("    steps: 200", "    steps: 0", "key 'steps' must be at least 1"),
+    ('"zoo/{env}-random"', '"zoo/{envv}-random"', r"names \{envv\}; a data pattern may name"),
+    ("figure: bars", "figure: bars\npaper: {file: paper/nope.csv}",
+     "file 'paper/nope.csv' not found"),
+    (FIRST, with_paper("table7_ablation.csv", "spott"),
+     "names paper 'spott', but paper/table7_ablation.csv has no column 'spott_mean'"),
+    (FIRST, with_paper(TABLE8, "{method: BCQ, knob: phi, value: 0.3}"),
+     "has no row with those values"),
+    (FIRST, with_paper(TABLE8, "{method: BCQ}"),
+     "more than one row with those values for halfcheetah-medium-v2"),
+    ("label: TD3+BC}", "label: TD3+BC, paper: [spot]}", "key 'paper' must be a str or dict"),
 ])
 def test_bad_specs_are_refused_with_one_line(tmp_path, old, new, message):
     path = tmp_path / "bad.yaml"
     path.write_text(TINY.replace(old, new))
     with pytest.raises(SpotError, match=message):
         load_spec(str(path))
+
+
+def test_a_long_paper_table_gives_each_method_its_rows(tmp_path):
+    """Table 8's layout (one row per method, knob value and dataset): a method's ``paper``
+    names the values of its key columns."""
+    from spot.report import paper_scores
+
+    path = tmp_path / "long.yaml"
+    path.write_text(TINY.replace(FIRST, with_paper(TABLE8, "{method: BCQ, knob: phi, "
+                                                          "value: 0.05}")))
+    scores = paper_scores(load_spec(str(path))).set_index(["dataset", "method"])
+    assert scores.loc[("hopper-medium", "td3_bc"), "paper_mean"] == 59.5
+    assert scores.loc[("walker2d-medium", "td3_bc"), "paper_std"] == 11.1
+    assert "td3_bc_loose" not in scores.index.get_level_values("method")
 
 
 def test_expand_skips_antmaze_without_data(tiny_spec):
@@ -247,6 +285,29 @@ def test_failed_run_is_reported_and_the_grid_goes_on(tiny_spec, monkeypatch):
     assert "(1/2 seeds)" in markdown
 
 
+def _die_or_wait(config, run_dir, threads):
+    """A stand-in for training in a worker process: the first run's worker dies, the other
+    runs take a moment and finish."""
+    if config["agent"]["alpha"] == 2.5 and config["train"]["seed"] == 0:
+        os._exit(1)
+    time.sleep(3)
+    return {"status": "finished", "normalized_score": 1.0}
+
+
+def test_a_dead_worker_fails_its_runs_and_the_grid_goes_on(tiny_spec, monkeypatch):
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cells = [c for c in expand(spec, spec.profile("smoke")) if not c.skipped]
+    monkeypatch.setattr(sweep, "_train_cell", _die_or_wait)
+    counts = sweep.run_grid(cells, executor="process", jobs=2, heartbeat_s=60)
+    # The pool of the first two runs broke with the first; the next pool trained the rest.
+    assert counts == {"done": 2, "running": 0, "failed": 2}
+    failed = [c for c in cells if c.status == "failed"]
+    assert [(c.method.key, c.seed) for c in failed] == [("td3_bc", 0), ("td3_bc", 1)]
+    assert "a worker process died" in sweep.RunDir(failed[0].run_dir).failure()
+
+
 def test_killing_the_engine_loses_nothing_and_recomputes_nothing(tiny_spec):
     command = [sys.executable, "-m", "spot.cli", "reproduce", str(tiny_spec), "--profile",
                "smoke"]
@@ -301,7 +362,8 @@ def test_a_diverged_run_is_reported_as_diverged_not_scored(tiny_spec):
     assert row["score"] != row["score"]  # NaN: a diverged run has no final score
     markdown = (build_report(spec, "smoke") / "report.md").read_text()
     assert "diverged at step 1,500" in markdown
-    assert "0.9 ± 0.0 (1 seed, 1 diverged)" in markdown
+    # Its evaluations before the divergence are not its score in the late table either.
+    assert "diverged (1 seed)" in markdown and "0.9" not in markdown
 
 
 def test_rows_without_finished_runs_show_the_zoo_datasets_behaviour_level(tiny_spec):
@@ -315,6 +377,10 @@ def test_rows_without_finished_runs_show_the_zoo_datasets_behaviour_level(tiny_s
         "normalized_score"]
     small = collect(load_spec(str(tiny_spec)), "smoke")  # 2000-row data: not the manifest's
     assert small["behavior_score"].isna().all()
+    from spot.report import _behavior_steps
+
+    assert _behavior_steps(frame) == "20,000 per model"  # SPOT's VAE; TD3+BC has none
+    assert _behavior_steps(small) is None
 
 
 def test_grid_eta_extrapolates_the_steps_trained_since_the_start(tiny_spec):
