@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from spot.runs import RunDir
-from spot.sweep import REPRODUCTIONS, Spec, expand
+from spot.sweep import REPRODUCTIONS, Spec, expand, paper_rows, read_paper_table
 
 TEMPLATES = jinja2.Environment(
     loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"),
@@ -43,7 +43,8 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
         row = {"method": cell.method.key, "dataset": cell.dataset, "seed": cell.seed,
                "member": cell.member, "status": cell.status, "score": np.nan,
                "reason": cell.skipped,
-               "behavior_score": _zoo_behavior_level(cell.config, zoo_stats)}
+               "behavior_score": _zoo_behavior_level(cell.config, zoo_stats),
+               "behavior_steps": (cell.config or {}).get("agent", {}).get("behavior_steps")}
         if cell.run_dir is not None and not cell.skipped:
             row["run_dir"] = str(cell.run_dir)
             run = RunDir(cell.run_dir)
@@ -126,17 +127,20 @@ def paper_scores(spec: Spec) -> pd.DataFrame:
     """The paper's mean and std per (dataset row, method key); empty without a paper file."""
     if not spec.paper.get("file"):
         return pd.DataFrame(columns=["dataset", "method", "paper_mean", "paper_std"])
-    table = pd.read_csv(REPRODUCTIONS / spec.paper["file"])
+    table = read_paper_table(REPRODUCTIONS / spec.paper["file"])
     suffix = spec.paper.get("suffix", "")
     rows = []
-    for _, line in table.iterrows():
-        dataset = line["dataset"].removesuffix(suffix)
-        for method in spec.methods:
-            if method.paper and f"{method.paper}_mean" in table.columns:
-                rows.append({"dataset": dataset, "method": method.key,
-                             "paper_mean": line[f"{method.paper}_mean"],
-                             "paper_std": line.get(f"{method.paper}_std", np.nan)})
-    return pd.DataFrame(rows)
+    for method in spec.methods:
+        if isinstance(method.paper, str):  # wide: <paper>_mean and <paper>_std columns
+            lines, mean, std = table, f"{method.paper}_mean", f"{method.paper}_std"
+        elif method.paper:  # long: the rows whose key columns hold the method's values
+            lines, mean, std = table[paper_rows(table, method.paper)], "score_mean", "score_std"
+        else:
+            continue
+        for _, line in lines.iterrows():
+            rows.append({"dataset": line["dataset"].removesuffix(suffix), "method": method.key,
+                         "paper_mean": line[mean], "paper_std": line.get(std, np.nan)})
+    return pd.DataFrame(rows, columns=["dataset", "method", "paper_mean", "paper_std"])
 
 
 def summarize(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
@@ -158,7 +162,8 @@ def _cell_text(row: pd.Series, frame: pd.DataFrame) -> str:
         status = sorted(set(subset["status"]))
         text = "; ".join(reasons) if reasons else ", ".join(status)
     else:
-        text = f"{row['mean']:.1f} ± {row['std']:.1f}"
+        text = (f"{row['mean']:.1f} ± {row['std']:.1f}" if row["n"] > 1
+                else f"{row['mean']:.1f}" + (" (1 seed)" if len(subset) == 1 else ""))
         if row["n"] < len(subset):
             diverged = int((subset["status"] == "diverged").sum())
             text += (f" ({int(row['n'])}/{len(subset)} seeds"
@@ -179,13 +184,19 @@ def late_table(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
     finished = frame[frame["status"].isin(["finished", "diverged"])]
     if "last10" in finished:
         for (dataset, method), runs in finished.groupby(["dataset", "method"]):
-            values = runs["last10"].dropna()
+            # As in the score table, a diverged run is not scored (its last evaluations
+            # before the divergence are not its result); it is counted.
+            values = runs.loc[runs["status"] == "finished", "last10"].dropna()
+            diverged = int((runs["status"] == "diverged").sum())
             if len(values):
-                diverged = int((runs["status"] == "diverged").sum())
+                spread = f" ± {values.std(ddof=0):.1f}" if len(values) > 1 else ""
                 table.loc[dataset, labels[method]] = (
-                    f"{values.mean():.1f} ± {values.std(ddof=0):.1f} ({len(values)} "
+                    f"{values.mean():.1f}{spread} ({len(values)} "
                     f"seed{'' if len(values) == 1 else 's'}"
                     f"{f', {diverged} diverged' if diverged else ''})")
+            elif diverged:
+                table.loc[dataset, labels[method]] = (
+                    f"diverged ({diverged} seed{'' if diverged == 1 else 's'})")
     table.index.name = "dataset"
     return table.dropna(how="all").fillna("—")
 
@@ -223,24 +234,37 @@ def bar_figure(spec: Spec, summary: pd.DataFrame, path: Path) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    datasets = [d for d in spec.datasets if summary[(summary["dataset"] == d)]["mean"].notna()
-                .any() or summary[(summary["dataset"] == d)]["paper_mean"].notna().any()]
-    datasets = [d for d in datasets if not d.startswith("antmaze")] or datasets
+    def rows_with(column: str) -> list[str]:
+        return [d for d in spec.datasets
+                if summary.loc[summary["dataset"] == d, column].notna().any()]
+
+    # The rows the reproduction has scores for (the paper's alone before any has one).
+    datasets = rows_with("mean") or rows_with("paper_mean")
     width = 0.8 / len(spec.methods)
-    figure, axis = plt.subplots(figsize=(max(6.0, 1.3 * len(datasets)), 3.6), dpi=120)
+    figure, axis = plt.subplots(figsize=(max(6.0, 1.3 * len(datasets)), 3.8), dpi=120,
+                                layout="constrained")
+    paper_label = "paper" if summary["paper_mean"].notna().any() else None
     x = np.arange(len(datasets))
+    missing_label = "no score (diverged, failed or not run)"
     for i, method in enumerate(spec.methods):
         rows = summary[summary["method"] == method.key].set_index("dataset").reindex(datasets)
         offset = x - 0.4 + width * (i + 0.5)
-        axis.bar(offset, rows["mean"].fillna(0), width, yerr=rows["std"].fillna(0),
-                 label=method.label, capsize=2)
+        scored = rows["mean"].notna().to_numpy()
+        axis.bar(offset[scored], rows["mean"][scored], width, yerr=rows["std"][scored].fillna(0),
+                 label=method.label, capsize=2, color=f"C{i}")
+        if (~scored).any():  # a missing bar is marked, never drawn as a score of 0
+            axis.scatter(offset[~scored], np.zeros((~scored).sum()), marker="x", s=18,
+                         color=f"C{i}", zorder=3, label=missing_label)
+            missing_label = None
         axis.scatter(offset, rows["paper_mean"], marker="_", color="black", s=120, zorder=3,
-                     label="paper" if i == 0 else None)
+                     label=paper_label)
+        paper_label = None
     axis.set_xticks(x, [d.replace("-", "\n", 1) for d in datasets], fontsize=7)
     axis.set_ylabel("normalised score")
-    axis.legend(fontsize=7, ncol=3)
+    handles, labels = axis.get_legend_handles_labels()
+    figure.legend(handles, labels, loc="outside upper center", ncol=min(len(labels), 4),
+                  fontsize=7, frameon=False)
     axis.grid(axis="y", alpha=0.3)
-    figure.tight_layout()
     figure.savefig(path, metadata={"Software": None})
     plt.close(figure)
     return path.name
@@ -303,6 +327,13 @@ def curve_figure(spec: Spec, frame: pd.DataFrame, path: Path) -> str | None:
     return path.name
 
 
+def _behavior_steps(frame: pd.DataFrame) -> str | None:
+    """The behaviour models' training steps, for the report's header (None: no method has
+    one)."""
+    steps = sorted({int(v) for v in frame.get("behavior_steps", pd.Series()).dropna()})
+    return f"{', '.join(f'{s:,}' for s in steps)} per model" if steps else None
+
+
 def _joined(values) -> str:
     values = sorted({str(v) for v in values if isinstance(v, str) and v})
     return "; ".join(values) if values else "none finished yet"
@@ -342,6 +373,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                      "how many did"
                      + ("; below it the paper's value and the difference (reproduction − "
                         "paper)." if spec.paper else "."),
+        "behavior_steps": _behavior_steps(frame),
         "data_sources": _joined(frame.get("data_source", [])) + f" (`{profile.data}`"
         + (f", {profile.size:,} rows" if profile.size else "") + ")",
         "counts": ", ".join(f"{n} {status}" for status, n in sorted(counts.items())),

@@ -45,6 +45,8 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
         ("profile", f"{profile.name}: {profile.description}"),
         ("seeds", context["seeds"]),
         ("gradient steps", profile.schedule()),
+        *([("behaviour-model steps", context["behavior_steps"])]
+          if context.get("behavior_steps") else []),
         ("data source", context["data_sources"]), ("runs", context["counts"]),
         ("machine", context["machines"]), ("commit", context["commits"]),
         ("runs finished", context["finished"]),
