@@ -206,13 +206,20 @@ def cmd_datasets_select(args: argparse.Namespace) -> int:
 def cmd_datasets_verify(args: argparse.Namespace) -> int:
     from spot.data.zoo import read_manifest, verify, zoo_path
 
-    listed = read_manifest()["datasets"]
+    manifest = read_manifest()
+    listed = manifest["datasets"]
     present = [name for name in listed if zoo_path(name).is_file()]
+    policies = sum(len(e.get("policies", {})) for e in manifest["envs"].values())
     problems = verify()
     for problem in problems:
         print(problem, file=sys.stderr)
-    print(f"verified {len(present)} of {len(listed)} manifest datasets in the cache: "
-          f"{'all match' if not problems else f'{len(problems)} problems'}")
+    print(f"verified {policies} shipped policies and {len(present)} of {len(listed)} manifest "
+          f"datasets in the cache: {'all match' if not problems else f'{len(problems)} problems'}")
+    if not present:
+        print(f"no manifest dataset is in the cache ({zoo_path('zoo/hopper-medium').parent}); "
+              f"generate some first, e.g. spot datasets generate zoo/hopper-medium",
+              file=sys.stderr)
+        return 1
     return 1 if problems else 0
 
 

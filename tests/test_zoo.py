@@ -169,6 +169,9 @@ def test_every_level_generates_in_d4rl_layout(behavior_run):
         rows = len(handle["observations"])
         assert len(handle["infos/qpos"]) == rows  # D4RL's stitch keeps the infos
         assert handle["metadata/expert_behavior_step"][()] == 50_000
+        assert (handle["metadata/medium_seed"][()], handle["metadata/expert_seed"][()]) == (1, 2)
+    with h5py.File(zoo.zoo_path("zoo/hopper-medium-replay", 1500)) as handle:
+        assert handle["metadata/seed"][()] == zoo.BEHAVIOR_SEED  # the SAC run's own
     assert 0 < cut <= 1500 and rows == min(3000, cut + 1500)
     replay = data.load("zoo/hopper-medium-replay", size=1500, view="transitions",
                        progress=False)
@@ -183,15 +186,24 @@ def test_collection_is_bit_for_bit_reproducible_and_verified(behavior_run):
     assert zoo.content_checksum(path) == first
 
 
-def test_verify_catches_a_changed_file(behavior_run, monkeypatch):
+def test_verify_catches_a_changed_file(behavior_run, monkeypatch, capsys):
+    from spot.cli import main
+
+    assert main(["datasets", "verify"]) == 1  # nothing cached: nothing verified is no pass
+    assert "no manifest dataset is in the cache" in capsys.readouterr().err
     monkeypatch.setattr(zoo, "FULL_SIZE", 700)
+    zoo.select_policies("hopper")
     zoo.generate("zoo/hopper-random", progress=False)
     zoo.record("zoo/hopper-random")
     assert zoo.verify() == []
+    assert main(["datasets", "verify"]) == 0
     with h5py.File(zoo.zoo_path("zoo/hopper-random"), "r+") as handle:
         handle["rewards"][0] += 1.0
     problems = zoo.verify()
     assert any("checksum" in p for p in problems) and any("return_mean" in p for p in problems)
+    with open(zoo.policy_path("hopper", "medium"), "ab") as handle:  # a shipped policy too
+        handle.write(b"\0")
+    assert any(p.startswith("hopper medium policy:") for p in zoo.verify())
 
 
 def test_generating_on_first_use_leaves_the_callers_random_state_alone(behavior_run):
@@ -203,3 +215,25 @@ def test_generating_on_first_use_leaves_the_callers_random_state_alone(behavior_
     zoo.generate("zoo/hopper-medium", size=300, progress=False)
     assert torch.equal(torch.rand(4), expected)
 
+
+
+def test_the_card_checks_each_level_against_its_target(behavior_run, monkeypatch):
+    import shutil
+
+    from spot.data.card import card_markdown
+    from spot.paths import REPRODUCTIONS
+
+    zoo.ASSETS.mkdir(parents=True, exist_ok=True)
+    shutil.copy(REPRODUCTIONS / "zoo" / "d4rl_v2_reference.csv", zoo.ASSETS)
+    monkeypatch.setattr(zoo, "FULL_SIZE", 700)
+    zoo.select_policies("hopper")
+    for level in ("medium", "medium-replay"):
+        zoo.generate(f"zoo/hopper-{level}", progress=False)
+        zoo.record(f"zoo/hopper-{level}")
+    rows = {line.split("|")[1].strip(): line for line in card_markdown().splitlines()
+            if line.startswith("| zoo/")}
+    # The fixture's snapshots are untrained actors: far below the medium band.
+    assert "outside band (return 1,200–1,800)" in rows["zoo/hopper-medium"]
+    replay = zoo.read_manifest()["datasets"]["zoo/hopper-medium-replay"]["normalized_score"]
+    assert f"{replay - 15:+.1f} against D4RL's ≈15" in rows["zoo/hopper-medium-replay"]
+    assert "hopper at step 20,000" in card_markdown()

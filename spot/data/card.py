@@ -7,15 +7,22 @@ from pathlib import Path
 
 import pandas as pd
 
+from spot.data import zoo
 from spot.data.scores import D4RL_REF_SCORES
-from spot.data.zoo import ASSETS, LEVELS, REFERENCE_EPISODES, read_manifest
+from spot.data.zoo import (
+    EXPERT_MIN_SCORE,
+    LEVELS,
+    MEDIUM_BAND,
+    REFERENCE_EPISODES,
+    read_manifest,
+)
 from spot.envs import ENVS
 
 
 def _commit() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True, cwd=ASSETS).stdout.strip()
+                              text=True, check=True, cwd=zoo.ASSETS).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -24,9 +31,35 @@ def _fmt(value, digits=1) -> str:
     return "—" if value is None or pd.isna(value) else f"{value:,.{digits}f}"
 
 
+def _calibration(level: str, family: str, stats: dict, reference: pd.Series) -> str:
+    """The dataset's behaviour level against what the recipe aims at: the medium band, the
+    expert threshold, or the D4RL file's level from the literature (specs/data.md)."""
+    if level == "medium":
+        low, high = MEDIUM_BAND[family]
+        inside = low <= stats["return_mean"] <= high
+        return f"{'in' if inside else 'outside'} band (return {low:,.0f}–{high:,.0f})"
+    if level == "expert":
+        score = stats.get("normalized_score")
+        return (f"{'meets' if score >= EXPERT_MIN_SCORE else 'below'} the expert threshold "
+                f"(score ≥ {EXPERT_MIN_SCORE:g})")
+    if pd.notna(reference["normalized_score"]) and stats.get("normalized_score") is not None:
+        return (f"{stats['normalized_score'] - reference['normalized_score']:+.1f} against "
+                f"D4RL's ≈{reference['normalized_score']:g}")
+    return "—"
+
+
+def _zoo_normalised(stats: dict, refs: dict) -> float | None:
+    """The return mean on the zoo's own scale: 0 its random policy, 100 its expert snapshot
+    (stochastic rollouts, as the datasets are collected)."""
+    low, high = refs.get("random"), refs.get("expert_stochastic")
+    if low is None or high is None or stats.get("return_mean") is None:
+        return None
+    return 100 * (stats["return_mean"] - low) / (high - low)
+
+
 def card_markdown() -> str:
     manifest = read_manifest()
-    d4rl = pd.read_csv(ASSETS / "d4rl_v2_reference.csv").set_index("dataset")
+    d4rl = pd.read_csv(zoo.ASSETS / "d4rl_v2_reference.csv").set_index("dataset")
     rows = []
     for family in ENVS:
         for level in LEVELS:
@@ -43,8 +76,11 @@ def card_markdown() -> str:
                 "return min / max": f"{_fmt(stats.get('return_min'))} / "
                                     f"{_fmt(stats.get('return_max'))}",
                 "D4RL-normalised": _fmt(stats.get("normalized_score")),
+                "zoo-normalised": _fmt(_zoo_normalised(
+                    stats, manifest["envs"].get(family, {}).get("references", {}))),
                 "D4RL v2 rows": f"{int(reference['rows']):,}",
                 "D4RL v2 normalised": _fmt(reference["normalized_score"]),
+                "behaviour level": _calibration(level, family, stats, reference),
             })
     table = pd.DataFrame(rows).fillna("").to_markdown(index=False)
     references = []
@@ -79,6 +115,17 @@ they have not been checked against real files here.
 
 {table}
 
+"behaviour level" checks each file against what the recipe aims at: medium's mean return
+against the band its snapshot was chosen in (D4RL's medium averages ± about 15%), expert's
+score against the threshold its snapshot had to reach, and medium-replay's level against the
+D4RL file's from the literature. A medium-replay file is the SAC run's buffer up to the medium
+snapshot, so it is as long as the run took to get there: on gymnasium v5 the zoo's SAC runs
+reached the medium band sooner ({_medium_steps(manifest)}) than D4RL's did (about 200k, 400k
+and 300k steps, inferred from the D4RL files' sizes), so their medium-replay files are smaller
+and hold more of the early, low-return episodes. "zoo-normalised" puts the return mean on the
+zoo's own scale (0: its random policy, 100: its expert snapshot's stochastic rollouts), once
+the expert exists.
+
 ## Reference returns and behaviour policies
 
 The zoo's own references: {REFERENCE_EPISODES} seeded episodes of a uniform random policy and
@@ -86,6 +133,12 @@ of the expert snapshot, on the v5 environment.
 
 {pd.DataFrame(references).to_markdown(index=False)}
 """
+
+
+def _medium_steps(manifest: dict) -> str:
+    steps = [f"{family} at step {entry['policies']['medium']['step']:,}"
+             for family, entry in manifest["envs"].items() if "medium" in entry.get("policies", {})]
+    return ", ".join(steps) or "no medium snapshot yet"
 
 
 def write_card(out: str | Path = "reports/datasets.md") -> Path:

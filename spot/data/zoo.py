@@ -589,7 +589,7 @@ def generate(dataset_id: str, size: int | None = None, progress: bool = True) ->
     metadata = {
         "source": "zoo", "dataset_id": dataset_id, "env_id": info.gym_id, "level": level,
         "recipe": f"D4RL recipe v{RECIPE_VERSION}: {recipe}", "recipe_version": RECIPE_VERSION,
-        "size": stats["rows"], "seed": LEVEL_SEEDS.get(level, -1),
+        "size": stats["rows"], **_seeds(level),
         "gymnasium_version": gym.__version__, "mujoco_version": mujoco.__version__,
         "numpy_version": np.__version__, "torch_version": torch.__version__,
         "behavior_return_mean": stats.get("return_mean", float("nan")),
@@ -597,6 +597,16 @@ def generate(dataset_id: str, size: int | None = None, progress: bool = True) ->
     path = zoo_path(dataset_id, size)
     write_d4rl_hdf5(path, arrays, metadata)
     return path
+
+
+def _seeds(level: str) -> dict:
+    """The seeds a level's file comes from: its rollouts' (random, medium, expert), the SAC
+    run's (medium-replay, the run's own buffer), or both halves' (medium-expert)."""
+    if level in LEVEL_SEEDS:
+        return {"seed": LEVEL_SEEDS[level]}
+    if level == "medium-replay":
+        return {"seed": BEHAVIOR_SEED, "seed_of": "the SAC behaviour run"}
+    return {"medium_seed": LEVEL_SEEDS["medium"], "expert_seed": LEVEL_SEEDS["expert"]}
 
 
 def record(dataset_id: str) -> dict:
@@ -615,9 +625,19 @@ def record(dataset_id: str) -> dict:
 
 
 def verify(progress: bool = True) -> list[str]:
-    """Recompute checksum and statistics of every cached full-size file in the manifest;
-    returns one line per problem (empty when all agree)."""
+    """Check the shipped behaviour policies' checksums, and recompute checksum and
+    statistics of every cached full-size file in the manifest; returns one line per problem
+    (empty when all agree)."""
     problems = []
+    for family, entry in sorted(read_manifest()["envs"].items()):
+        for level, policy in sorted(entry.get("policies", {}).items()):
+            path = ASSETS / policy["file"]
+            if not path.is_file():
+                problems.append(f"{family} {level} policy: {path} is missing")
+            elif _file_sha(path) != policy["sha256"]:
+                problems.append(f"{family} {level} policy: {path} has sha256 "
+                                f"{_file_sha(path)[:12]}…, manifest says "
+                                f"{policy['sha256'][:12]}…")
     for dataset_id, expected in sorted(read_manifest()["datasets"].items()):
         path = zoo_path(dataset_id)
         if not path.is_file():
