@@ -20,6 +20,7 @@ import os
 import re
 import string
 import sys
+import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -540,6 +541,13 @@ def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: flo
     return []
 
 
+def _heartbeat(stop: threading.Event, every_s: float, show) -> None:
+    """A progress line every ``every_s`` seconds until ``stop`` is set (a run in this process
+    takes tens of minutes between its start and end lines)."""
+    while not stop.wait(every_s):
+        show()
+
+
 def _pool_broke(cell: Cell) -> dict:
     reason = ("a worker process died (out of memory or killed) while this run trained; it "
               "resumes from its last checkpoint when the grid is run again")
@@ -553,7 +561,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     """Train every runnable run of the cells that has no result yet (once for the cells that
     share it, packed seeds); report progress over the grid's runs (to ``stream``, standard
     error by default) when a run starts or ends, and every ``heartbeat_s`` seconds while
-    parallel runs train. The ETA extrapolates the gradient steps trained so far in this
+    runs train. The ETA extrapolates the gradient steps trained so far in this
     invocation (behaviour-model fits and evaluations included in the time, not in the
     steps)."""
     stream = stream or sys.stderr
@@ -595,10 +603,17 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
 
     show()
     if executor == "local" or jobs <= 1:
-        for cell in todo:
-            counts["running"] += 1
-            show(cell, "started")
-            finish(cell, _train_cell(cell.config, str(cell.run_dir), threads))
+        quiet = threading.Event()  # set: no heartbeat wanted (between runs, at the end)
+        beat = threading.Thread(target=_heartbeat, args=(quiet, heartbeat_s, show), daemon=True)
+        beat.start()
+        try:
+            for cell in todo:
+                counts["running"] += 1
+                show(cell, "started")
+                finish(cell, _train_cell(cell.config, str(cell.run_dir), threads))
+        finally:
+            quiet.set()
+            beat.join()
     elif executor == "process":
         threads = threads or max(1, (os.cpu_count() or 1) // jobs)
         queue = list(todo)

@@ -414,6 +414,20 @@ def test_process_executor_trains_the_grid_in_parallel_and_reports_as_it_goes(tin
     assert any(" | " not in line for line in lines[1:])  # heartbeats between the events
 
 
+def test_the_local_executor_reports_while_a_run_trains(tiny_spec):
+    import io
+
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    stream = io.StringIO()
+    cells = expand(spec, spec.profile("smoke"))[:1]
+    assert sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=0.2)["done"] == 1
+    lines = stream.getvalue().splitlines()
+    assert lines[1].endswith(": started") and ": finished, score" in lines[-1]
+    assert any(" | " not in line for line in lines[2:-1])  # heartbeats while it trained
+
+
 def test_a_report_with_paper_values_names_the_papers_seeds_and_file(tiny_spec):
     from spot.report import build_report
 
