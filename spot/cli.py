@@ -213,13 +213,13 @@ def cmd_datasets_verify(args: argparse.Namespace) -> int:
     problems = verify()
     for problem in problems:
         print(problem, file=sys.stderr)
-    print(f"verified {policies} shipped policies and {len(present)} of {len(listed)} manifest "
-          f"datasets in the cache: {'all match' if not problems else f'{len(problems)} problems'}")
     if not present:
-        print(f"no manifest dataset is in the cache ({zoo_path('zoo/hopper-medium').parent}); "
-              f"generate some first, e.g. spot datasets generate zoo/hopper-medium",
-              file=sys.stderr)
+        print(f"nothing to verify: no manifest dataset is in the cache "
+              f"({zoo_path('zoo/hopper-medium').parent}); generate some first, e.g. spot "
+              f"datasets generate zoo/hopper-medium", file=sys.stderr)
         return 1
+    print(f"checked {policies} shipped policies and {len(present)} of {len(listed)} manifest "
+          f"datasets in the cache: {'all match' if not problems else f'{len(problems)} problems'}")
     return 1 if problems else 0
 
 

@@ -247,6 +247,7 @@ def load_spec(name: str) -> Spec:
             if not isinstance(values, dict):
                 raise SpotError(f"{where}: families.{family} must be a mapping")
             _check(values, FAMILY_KEYS, f"{where}: families.{family}")
+            _check_at_least_one(values, f"{where}: families.{family}")
         profiles[name_] = Profile(name=name_, **profile)
         profiles[name_].description = profiles[name_].description.strip()  # YAML's folded ">"
     _check(raw.get("paper", {}), PAPER_KEYS, f"{path}: paper")
@@ -273,28 +274,42 @@ def _check_profile_values(profile: dict, where: str) -> None:
                         f"{seeds!r}")
     if len(set(seeds)) != len(seeds):
         raise SpotError(f"{where}: seeds repeat a seed: {seeds!r}")
-    for key in ("steps", "size", "eval_every", "eval_episodes", "log_every"):
-        if key in profile and profile[key] < 1:
-            raise SpotError(f"{where}: key '{key}' must be at least 1, got {profile[key]}")
+    _check_at_least_one(profile, where)
     try:
-        names = [name for _, name, _, _ in string.Formatter().parse(profile["data"]) if name]
+        list(string.Formatter().parse(profile["data"]))
     except ValueError as error:
         raise SpotError(f"{where}: data '{profile['data']}' is not a valid pattern "
                         f"({error})") from None
+    names = [name for _, name, _, _ in string.Formatter().parse(profile["data"])
+             if name is not None]
     unknown = [n for n in names if n not in PLACEHOLDERS]
     if unknown:
         raise SpotError(f"{where}: data '{profile['data']}' names {{{unknown[0]}}}; a data "
                         f"pattern may name {', '.join('{' + p + '}' for p in PLACEHOLDERS)}")
 
 
+def _check_at_least_one(values: dict, where: str) -> None:
+    for key in ("steps", "size", "eval_every", "eval_episodes", "log_every"):
+        if key in values and values[key] < 1:
+            raise SpotError(f"{where}: key '{key}' must be at least 1, got {values[key]}")
+
+
 def _check_paper(paper: dict, methods: list[Method], where: str) -> None:
     """The paper's file exists and has the values every method that names one points at."""
     if "file" not in paper:
+        named = next((m for m in methods if m.paper), None)
+        if named is not None:
+            raise SpotError(f"{where}: method '{named.key}' names paper {named.paper!r}, but "
+                            f"the spec has no paper file (paper: {{file: ...}})")
         return
     path = REPRODUCTIONS / paper["file"]
     if not path.is_file():
         raise SpotError(f"{where}: file '{paper['file']}' not found under {REPRODUCTIONS}")
-    table = read_paper_table(path)
+    try:
+        table = read_paper_table(path)
+    except (ValueError, UnicodeDecodeError) as error:  # pandas' ParserError is a ValueError
+        raise SpotError(f"{where}: {paper['file']} is not a readable CSV file "
+                        f"({str(error).splitlines()[0]})") from None
     if "dataset" not in table.columns:
         raise SpotError(f"{where}: {paper['file']} has no 'dataset' column")
     for method in methods:
@@ -518,8 +533,14 @@ def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: flo
     queue, running = list(queue), {}
     while queue or running:
         while queue and len(running) < jobs:
-            cell = queue.pop(0)
-            running[pool.submit(_train_cell, cell.config, str(cell.run_dir), threads)] = cell
+            try:
+                future = pool.submit(_train_cell, queue[0].config, str(queue[0].run_dir),
+                                     threads)
+            except BrokenProcessPool:  # a worker died since the last wait: fail its runs
+                for cell in running.values():
+                    finish(cell, _pool_broke(cell))
+                return queue
+            running[future] = cell = queue.pop(0)
             counts["running"] += 1
             show(cell, "started")
         done, _ = wait(running, timeout=heartbeat_s, return_when=FIRST_COMPLETED)
@@ -583,11 +604,14 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
 
     at_start = steps_now()
 
+    lock = threading.Lock()  # the local executor's heartbeat prints from another thread
+
     def show(last: Cell | None = None, outcome: str = ""):
         eta = _eta(goal, at_start, steps_now(), time.monotonic() - started)
         where = f" | {last.run_label}: {outcome}" if last else ""
-        print(f"[grid] {counts['done']}/{total} done, {counts['running']} running, "
-              f"{counts['failed']} failed, ETA {eta}{where}", file=stream, flush=True)
+        with lock:
+            print(f"[grid] {counts['done']}/{total} done, {counts['running']} running, "
+                  f"{counts['failed']} failed, ETA {eta}{where}", file=stream, flush=True)
 
     def finish(cell: Cell, result: dict):
         ended.add(id(cell))
@@ -603,7 +627,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
 
     show()
     if executor == "local" or jobs <= 1:
-        quiet = threading.Event()  # set: no heartbeat wanted (between runs, at the end)
+        quiet = threading.Event()  # set when the grid is done: the heartbeat stops
         beat = threading.Thread(target=_heartbeat, args=(quiet, heartbeat_s, show), daemon=True)
         beat.start()
         try:

@@ -75,6 +75,12 @@ def with_paper(file: str, paper: str) -> str:
     ("seeds: [0, 1]", "seeds: [1, 1]", "seeds repeat a seed"),
     ("    steps: 200", "    steps: 0", "key 'steps' must be at least 1"),
     ('"zoo/{env}-random"', '"zoo/{envv}-random"', r"names \{envv\}; a data pattern may name"),
+    ('"zoo/{env}-random"', '"zoo/{}-random"', r"names \{\}; a data pattern may name"),
+    ('"zoo/{env}-random"', '"zoo/{env-random"', "is not a valid pattern"),
+    (FAMILIES_AT, FAMILIES_AT + "    families: {hopper: {eval_every: 0}}\n",
+     "families.hopper: key 'eval_every' must be at least 1"),
+    ("label: TD3+BC}", "label: TD3+BC, paper: spot}", "names paper 'spot', but the spec has no "
+     "paper file"),
     ("figure: bars", "figure: bars\npaper: {file: paper/nope.csv}",
      "file 'paper/nope.csv' not found"),
     (FIRST, with_paper("table7_ablation.csv", "spott"),
@@ -424,8 +430,9 @@ def test_the_local_executor_reports_while_a_run_trains(tiny_spec):
     cells = expand(spec, spec.profile("smoke"))[:1]
     assert sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=0.2)["done"] == 1
     lines = stream.getvalue().splitlines()
-    assert lines[1].endswith(": started") and ": finished, score" in lines[-1]
-    assert any(" | " not in line for line in lines[2:-1])  # heartbeats while it trained
+    finished = next(i for i, line in enumerate(lines) if ": finished, score" in line)
+    assert lines[1].endswith(": started") and finished > 2
+    assert all(" | " not in line for line in lines[2:finished])  # heartbeats while it trained
 
 
 def test_a_report_with_paper_values_names_the_papers_seeds_and_file(tiny_spec):

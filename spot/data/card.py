@@ -34,15 +34,17 @@ def _fmt(value, digits=1) -> str:
 def _calibration(level: str, family: str, stats: dict, reference: pd.Series) -> str:
     """The dataset's behaviour level against what the recipe aims at: the medium band, the
     expert threshold, or the D4RL file's level from the literature (specs/data.md)."""
+    if stats.get("return_mean") is None or stats.get("normalized_score") is None:
+        return "no complete episode"
     if level == "medium":
         low, high = MEDIUM_BAND[family]
         inside = low <= stats["return_mean"] <= high
         return f"{'in' if inside else 'outside'} band (return {low:,.0f}–{high:,.0f})"
     if level == "expert":
-        score = stats.get("normalized_score")
+        score = stats["normalized_score"]
         return (f"{'meets' if score >= EXPERT_MIN_SCORE else 'below'} the expert threshold "
                 f"(score ≥ {EXPERT_MIN_SCORE:g})")
-    if pd.notna(reference["normalized_score"]) and stats.get("normalized_score") is not None:
+    if pd.notna(reference["normalized_score"]):
         return (f"{stats['normalized_score'] - reference['normalized_score']:+.1f} against "
                 f"D4RL's ≈{reference['normalized_score']:g}")
     return "—"
@@ -117,9 +119,10 @@ they have not been checked against real files here.
 
 "behaviour level" checks each file against what the recipe aims at: medium's mean return
 against the band its snapshot was chosen in (D4RL's medium averages ± about 15%), expert's
-score against the threshold its snapshot had to reach, and medium-replay's level against the
-D4RL file's from the literature. A medium-replay file is the SAC run's buffer up to the medium
-snapshot, so it is as long as the run took to get there: on gymnasium v5 the zoo's SAC runs
+score against the threshold its snapshot had to reach, and the other levels' scores against
+the D4RL file's from the literature where it is known (medium-replay's). A medium-replay file
+is the SAC run's buffer up to the medium snapshot, so it is as long as the run took to get
+there: on gymnasium v5 the zoo's SAC runs
 reached the medium band sooner ({_medium_steps(manifest)}) than D4RL's did (about 200k, 400k
 and 300k steps, inferred from the D4RL files' sizes), so their medium-replay files are smaller
 and hold more of the early, low-return episodes. "zoo-normalised" puts the return mean on the
