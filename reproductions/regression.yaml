@@ -9,7 +9,7 @@
 # SPOT's cells are set up to learn within the check's budget, not as the paper runs it: lambda
 # 1.0 and a 64-64 behaviour VAE fitted for 1000 steps (the same code path as the paper's
 # 750-750 one, at a fraction of the cost). Measured here: seeds 0 and 1 score 32 and 49 after
-# 2000 steps, lambda 0 (no density penalty) 0.5; with the released lambda 0.1 and a 750-750
+# 2000 steps (2 threads against 1 moved them by 0.1 and 2.3), lambda 0 (no density penalty) 0.5; with the released lambda 0.1 and a 750-750
 # VAE fitted 500 steps SPOT fell (about 3) whatever the code did, so only a crash showed.
 # Regenerate the scores with `spot check-regression --update` after a deliberate change, and
 # say why in the commit.
