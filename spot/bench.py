@@ -118,13 +118,14 @@ def _context(device: str) -> dict:
 
 def train_step(algo: str, env: str = "halfcheetah", members: int = 1, steps: int = 1000,
                warmup: int = 50, device: str = "cpu", precision: str = "fp32",
-               compile: bool = False, compile_mode: str = "default") -> dict:
+               compile: bool = False, compile_mode: str = "default",
+               overrides: dict | None = None) -> dict:
     setup = make_step(algo, env, members, device, precision, compile,
-                      compile_mode=compile_mode)
+                      overrides=overrides, compile_mode=compile_mode)
     rate = time_steps(setup, steps, warmup)
     return {"benchmark": "train-step", "algo": algo, "env": env, "members": members,
             "precision": precision, "compile": compile and compile_mode, "batch": 256,
-            "steps": steps,
+            "steps": steps, "settings": overrides or {},
             "it_per_s": round(rate, 2)} | _context(device)
 
 

@@ -247,10 +247,12 @@ def cmd_datasets_train_behavior(args: argparse.Namespace) -> int:
 
 def cmd_bench_train_step(args: argparse.Namespace) -> int:
     from spot import bench
+    from spot.config import parse_override
 
     _set_threads(args.threads)
     result = bench.train_step(args.algo, args.env, args.members, args.steps, args.warmup,
-                              args.device, args.precision, args.compile, args.compile_mode)
+                              args.device, args.precision, args.compile, args.compile_mode,
+                              dict(parse_override(text) for text in args.set))
     print(json.dumps(result) if args.json else _bench_line(result, "it_per_s", "steps/s"))
     return 0
 
@@ -386,6 +388,9 @@ def build_parser() -> argparse.ArgumentParser:
                       choices=COMPILE_MODES,
                       help="torch.compile's mode; reduce-overhead replays CUDA graphs on a GPU")
     step.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    step.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                      help="an algorithm (or, with --algo vae, behaviour model) setting, e.g. "
+                           "--set behavior_hidden=[256,256]")
     step.add_argument("--json", action="store_true", help="print one JSON object")
     step.set_defaults(func=cmd_bench_train_step)
     infer = bench_commands.add_parser("inference", help="action latency and one trajectory")
