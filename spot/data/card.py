@@ -84,7 +84,7 @@ def card_markdown() -> str:
                 "D4RL v2 normalised": _fmt(reference["normalized_score"]),
                 "behaviour level": _calibration(level, family, stats, reference),
             })
-    table = pd.DataFrame(rows).fillna("").to_markdown(index=False)
+    table = pd.DataFrame(rows).astype(object).fillna("").to_markdown(index=False)
     references = []
     for family in ENVS:
         entry = manifest["envs"].get(family, {})
