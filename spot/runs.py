@@ -6,6 +6,7 @@ checkpoint resumes from it.
 """
 from __future__ import annotations
 
+import datetime
 import hashlib
 import json
 import os
@@ -122,6 +123,7 @@ class RunDir:
         self.checkpoint_path = self.path / "checkpoint.pt"
         self.result_path = self.path / "result.json"
         self.failed_path = self.path / "failed.json"
+        self.segments_path = self.path / "segments.json"
 
     def claim(self, config: dict) -> str:
         """Write ``config.json``, or check that the directory already holds this very run."""
@@ -150,6 +152,22 @@ class RunDir:
         if self.failed_path.is_file():
             return json.loads(self.failed_path.read_text())["reason"]
         return None
+
+    def segments(self) -> list[dict]:
+        """Who trained the run, piece by piece: one entry per start or resume (its first step,
+        the code's commit, the machine), oldest first."""
+        if self.segments_path.is_file():
+            return json.loads(self.segments_path.read_text())
+        return []
+
+    def record_segment(self, from_step: int, commit: str | None, machine: dict) -> None:
+        """Add a start or resume at ``from_step``. A resume from the same step as the last
+        entry replaces it: what that process trained past its last checkpoint was lost."""
+        segments = [s for s in self.segments() if s["from_step"] < from_step]
+        segments.append({"from_step": from_step, "commit": commit, **machine,
+                         "started_at": datetime.datetime.now(datetime.UTC)
+                         .isoformat(timespec="seconds")})
+        atomic_write_text(self.segments_path, json.dumps(segments, indent=2) + "\n")
 
     def record_failure(self, reason: str, details: str) -> None:
         self.path.mkdir(parents=True, exist_ok=True)

@@ -284,6 +284,9 @@ class Trainer:
             _set_rng_state(state["rng"])
             # metrics.csv may be ahead of the checkpoint if the run died between the two writes.
             atomic_write_text(self.run.metrics_path, _metrics_csv(rows))
+        # A run trained over several sittings records each one's code and machine: a resumed
+        # run is reproducible only segment by segment.
+        self.run.record_segment(step, LOADED_COMMIT, machine())
 
         sums: dict[str, torch.Tensor] = {}
         counts: dict[str, int] = {}
@@ -415,6 +418,6 @@ class Trainer:
             "normalized_score": float(np.mean(healthy)) if healthy else None,
             "behavior_score": float(behavior.mean()) if behavior.size else None,
             "wall_time_s": round(wall_time, 1), "steps_per_s": round(step / wall_time, 1),
-            "machine": machine(), "commit": LOADED_COMMIT,
+            "machine": machine(), "commit": LOADED_COMMIT, "segments": self.run.segments(),
             "finished_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         }

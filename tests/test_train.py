@@ -248,6 +248,12 @@ def test_online_run_resumes_mid_episode_bit_for_bit(tmp_path):
     assert not (killed / "result.json").exists(), "the run finished before it was killed"
     subprocess.run([sys.executable, str(script), str(killed)], check=True)
     assert (killed / "metrics.csv").read_text() == (tmp_path / "whole" / "metrics.csv").read_text()
+    # Each sitting is on record (step 0, then the checkpoint it resumed from), in the result too.
+    segments = json.loads((killed / "segments.json").read_text())
+    assert [s["from_step"] for s in segments][0] == 0 and len(segments) == 2
+    assert segments[1]["from_step"] % 300 == 0 and segments[1]["from_step"] > 0
+    assert {"commit", "threads", "torch", "started_at"} <= set(segments[1])
+    assert json.loads((killed / "result.json").read_text())["segments"] == segments
 
 
 def test_settings_added_later_keep_the_names_of_earlier_runs():

@@ -429,9 +429,14 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
         if (expert["normalized_score"] or -np.inf) >= EXPERT_MIN_SCORE:
             chosen["expert"] = next(r for r in rows if int(r["step"]) == expert["step"])
             chosen["expert"]["reevaluated"] = expert
+    from spot.runs import RunDir
+
     entry["behavior_run"] = {
         "config": behavior_run_config(family), "steps_trained": int(rows[-1]["step"]) if rows
         else 0, "medium_band": [low, high],
+        # The code and machine of each sitting: a rerun repeats the run bit for bit only with
+        # the same code, library versions and thread count, segment by segment.
+        "segments": RunDir(behavior_run_dir(family)).segments(),
         "selection": f"medium: first snapshot whose 5-episode stochastic return is in the "
                      f"band; expert: of the {EXPERT_CANDIDATES} snapshots with the best "
                      f"5-episode stochastic return, the best over {EXPERT_EPISODES} episodes, "
@@ -446,9 +451,11 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
             "rows": medium_step, "behavior_steps_per_s": round(rate, 1),
             "how": f"rerun the recorded SAC run (spot datasets train-behavior {family}) to "
                    f"step {medium_step} or beyond, then spot datasets generate "
-                   f"zoo/{family}-medium-replay; the run is deterministic on the same machine "
-                   f"and library versions, and its buffer's first {medium_step} rows are the "
-                   f"dataset",
+                   f"zoo/{family}-medium-replay; its buffer's first {medium_step} rows are the "
+                   f"dataset. The run repeats bit for bit with the same code (behavior_run."
+                   f"segments: each sitting's commit, from its first step), library versions "
+                   f"and thread count: other code trains another run (a rerun at a later "
+                   f"commit of an earlier run differed by step 180,000)",
             "estimated_hours": round(medium_step / rate / 3600, 2)}
     for level, row in chosen.items():
         step = int(row["step"])
