@@ -361,10 +361,13 @@ def test_a_diverged_run_is_reported_as_diverged_not_scored(tiny_spec):
               "final_score": 0.5, "last10_score": 0.9}
     (cell.run_dir / "result.json").write_text(json.dumps({
         "status": "diverged", "members": [member], "normalized_score": None,
-        "behavior_score": 2.0, "data_source": "zoo (gymnasium v5, D4RL recipe)"}))
+        "behavior_score": 2.0, "data_source": "zoo (gymnasium v5, D4RL recipe)",
+        "commit": "bbb", "segments": [{"from_step": 0, "commit": "aaa"},
+                                      {"from_step": 1000, "commit": "bbb"}]}))
     frame = collect(spec, "smoke")
     row = frame[frame["run_dir"] == str(cell.run_dir)].iloc[0]
     assert row["reason"] == "diverged at step 1,500"
+    assert row["commit"] == "aaa + bbb"  # resumed at another commit: both are its code
     assert row["score"] != row["score"]  # NaN: a diverged run has no final score
     markdown = (build_report(spec, "smoke") / "report.md").read_text()
     assert "diverged at step 1,500" in markdown

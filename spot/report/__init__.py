@@ -58,7 +58,7 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
                                                      row["behavior_score"]),
                         "last10": member["last10_score"] if member.get("last10_score")
                         is not None else np.nan,
-                        "commit": result.get("commit"), "finished_at": result.get("finished_at"),
+                        "commit": _commits(result), "finished_at": result.get("finished_at"),
                         "processor": _machine_line(result.get("machine", {}))}
                 if member["diverged"]:
                     row["reason"] = f"diverged at step {member['diverged_at']:,}"
@@ -68,6 +68,14 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
                 row["reason"] = _progress(cell.run_dir, cell.config, cell.member)
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _commits(result: dict) -> str | None:
+    """The code a run was trained with: each sitting's commit (a run resumed across sittings
+    may span several), else the commit that finished it."""
+    commits = [s["commit"] for s in result.get("segments", []) if s.get("commit")]
+    commits = list(dict.fromkeys(commits + [result.get("commit")]))
+    return " + ".join(c for c in commits if c) or None
 
 
 def _zoo_behavior_level(config: dict | None, zoo_stats: dict) -> float | None:
