@@ -236,4 +236,4 @@ def test_the_card_checks_each_level_against_its_target(behavior_run, monkeypatch
     assert "outside band (return 1,200–1,800)" in rows["zoo/hopper-medium"]
     replay = zoo.read_manifest()["datasets"]["zoo/hopper-medium-replay"]["normalized_score"]
     assert f"{replay - 15:+.1f} against D4RL's ≈15" in rows["zoo/hopper-medium-replay"]
-    assert "hopper at step 20,000" in card_markdown()
+    assert "hopper at step 20,000" in card_markdown()  # where its buffer became medium-replay

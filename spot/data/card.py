@@ -139,8 +139,9 @@ of the expert snapshot, on the v5 environment.
 
 
 def _medium_steps(manifest: dict) -> str:
-    steps = [f"{family} at step {entry['policies']['medium']['step']:,}"
-             for family, entry in manifest["envs"].items() if "medium" in entry.get("policies", {})]
+    """Where each SAC run's buffer became medium-replay (its first in-band snapshot)."""
+    steps = [f"{family} at step {entry['medium_replay']['rows']:,}"
+             for family, entry in manifest["envs"].items() if "medium_replay" in entry]
     return ", ".join(steps) or "no medium snapshot yet"
 
 
