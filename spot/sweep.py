@@ -276,12 +276,11 @@ def _check_profile_values(profile: dict, where: str) -> None:
         raise SpotError(f"{where}: seeds repeat a seed: {seeds!r}")
     _check_at_least_one(profile, where)
     try:
-        list(string.Formatter().parse(profile["data"]))
+        names = [name for _, name, _, _ in string.Formatter().parse(profile["data"])
+                 if name is not None]
     except ValueError as error:
         raise SpotError(f"{where}: data '{profile['data']}' is not a valid pattern "
                         f"({error})") from None
-    names = [name for _, name, _, _ in string.Formatter().parse(profile["data"])
-             if name is not None]
     unknown = [n for n in names if n not in PLACEHOLDERS]
     if unknown:
         raise SpotError(f"{where}: data '{profile['data']}' names {{{unknown[0]}}}; a data "
@@ -531,22 +530,22 @@ def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: flo
     breaks the pool: the runs it was training are recorded as failed, the rest of the queue
     is returned for a new pool."""
     queue, running = list(queue), {}
-    while queue or running:
-        while queue and len(running) < jobs:
+    broken = False
+    while (queue or running) and not broken:
+        while queue and len(running) < jobs and not broken:
             try:
                 future = pool.submit(_train_cell, queue[0].config, str(queue[0].run_dir),
                                      threads)
-            except BrokenProcessPool:  # a worker died since the last wait: fail its runs
-                for cell in running.values():
-                    finish(cell, _pool_broke(cell))
-                return queue
+            except BrokenProcessPool:  # a worker died since the last wait
+                broken = True
+                break
             running[future] = cell = queue.pop(0)
             counts["running"] += 1
             show(cell, "started")
-        done, _ = wait(running, timeout=heartbeat_s, return_when=FIRST_COMPLETED)
-        if not done:
+        done, _ = wait(running, timeout=0 if broken else heartbeat_s,
+                       return_when=FIRST_COMPLETED)
+        if not done and not broken:
             show()  # a line now and then while long runs train
-        broken = False
         for future in done:
             cell = running.pop(future)
             try:
@@ -555,11 +554,9 @@ def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: flo
                 broken = True
                 result = _pool_broke(cell)
             finish(cell, result)
-        if broken:  # the pool takes every run it was training down with it
-            for cell in running.values():
-                finish(cell, _pool_broke(cell))
-            return queue
-    return []
+    for cell in running.values():  # a broken pool takes every run it was training down
+        finish(cell, _pool_broke(cell))
+    return queue
 
 
 def _heartbeat(stop: threading.Event, every_s: float, show) -> None:

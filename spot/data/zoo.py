@@ -636,16 +636,17 @@ def verify(progress: bool = True) -> list[str]:
     statistics of every cached full-size file in the manifest; returns one line per problem
     (empty when all agree)."""
     problems = []
-    for family, entry in sorted(read_manifest()["envs"].items()):
+    manifest = read_manifest()
+    for family, entry in sorted(manifest["envs"].items()):
         for level, policy in sorted(entry.get("policies", {}).items()):
             path = ASSETS / policy["file"]
-            if not path.is_file():
+            sha = _file_sha(path) if path.is_file() else None
+            if sha is None:
                 problems.append(f"{family} {level} policy: {path} is missing")
-            elif _file_sha(path) != policy["sha256"]:
-                problems.append(f"{family} {level} policy: {path} has sha256 "
-                                f"{_file_sha(path)[:12]}…, manifest says "
-                                f"{policy['sha256'][:12]}…")
-    for dataset_id, expected in sorted(read_manifest()["datasets"].items()):
+            elif sha != policy["sha256"]:
+                problems.append(f"{family} {level} policy: {path} has sha256 {sha[:12]}…, "
+                                f"manifest says {policy['sha256'][:12]}…")
+    for dataset_id, expected in sorted(manifest["datasets"].items()):
         path = zoo_path(dataset_id)
         if not path.is_file():
             continue
