@@ -125,7 +125,9 @@ is the SAC run's buffer up to the medium snapshot, so it is as long as the run t
 there: on gymnasium v5 the zoo's SAC runs
 reached the medium band sooner ({_medium_steps(manifest)}) than D4RL's did (about 200k, 400k
 and 300k steps, inferred from the D4RL files' sizes), so their medium-replay files are smaller
-and hold more of the early, low-return episodes. "zoo-normalised" puts the return mean on the
+and hold more of the early, low-return episodes. They have no `infos/*` (qpos, qvel and
+action log-probabilities): the SAC buffer does not keep them; the other levels' files do.
+"zoo-normalised" puts the return mean on the
 zoo's own scale (0: its random policy, 100: its expert snapshot's stochastic rollouts), once
 the expert exists.
 
