@@ -199,12 +199,21 @@ class Trainer:
     """Trains one run (K members) into a run directory."""
 
     def __init__(self, config: dict, run_dir: str | Path, progress: bool = True,
-                 pretrain_only: bool = False):
+                 pretrain_only: bool = False, checkpoint_every: int | None = None):
+        """``checkpoint_every`` overrides the config's cadence of resume checkpoints: it says
+        how much a kill can lose, not what the run computes (a resume is bit for bit), so it
+        is no part of the run's identity. A multiple of ``log_every``, so that the metrics
+        rows are the same whatever it is."""
         self.config = config
         self.train = config_from_dict(TrainConfig, config["train"], "train config")
+        if checkpoint_every is not None and (
+                checkpoint_every < 1 or checkpoint_every % self.train.log_every):
+            raise SpotError(f"checkpoint_every must be a positive multiple of log_every "
+                            f"({self.train.log_every}), got {checkpoint_every}")
         self.run = RunDir(run_dir)
         self.progress = progress
         self.pretrain_only = pretrain_only
+        self.checkpoint_every = checkpoint_every
 
     def fit(self) -> dict:
         """Train to the end (or resume and finish); returns the contents of ``result.json``."""
@@ -291,7 +300,7 @@ class Trainer:
         sums: dict[str, torch.Tensor] = {}
         counts: dict[str, int] = {}
         episode_returns: list[float] = []
-        checkpoint_every = t.checkpoint_every or t.eval_every
+        checkpoint_every = self.checkpoint_every or t.checkpoint_every or t.eval_every
         divergence_q = getattr(agent_config, "divergence_q", t.divergence_threshold)
         name = dataset.name if dataset else f"{t.env} (online)"
         bar = tqdm(total=t.steps, initial=step, disable=not self.progress, unit="step",

@@ -83,6 +83,24 @@ def test_kill_minus_nine_then_resume_gives_the_uninterrupted_result(tmp_path):
     assert resumed["members"] == whole["members"]
 
 
+def test_checkpoint_cadence_is_no_part_of_the_run(tmp_path, monkeypatch):
+    from spot import train
+
+    saved = []
+    save = train.atomic_torch_save
+    monkeypatch.setattr(train, "atomic_torch_save",
+                        lambda path, state: saved.append(state["step"]) or save(path, state))
+    Trainer(config(), tmp_path / "default", progress=False).fit()
+    assert saved == [200, 400]  # at each evaluation
+    saved.clear()
+    Trainer(config(), tmp_path / "often", progress=False, checkpoint_every=100).fit()
+    assert saved == [100, 200, 300, 400]
+    metrics = [(tmp_path / run / "metrics.csv").read_text() for run in ("default", "often")]
+    assert metrics[0] == metrics[1]
+    with pytest.raises(SpotError, match="multiple of log_every"):
+        Trainer(config(), tmp_path / "odd", progress=False, checkpoint_every=150)
+
+
 def test_cli_train_prints_a_normalized_score(tmp_path, capsys):
     out = tmp_path / "cli"
     assert main(["train", *ARGS, "--steps", "200", "--eval-every", "100", "--out", str(out)]) == 0

@@ -129,7 +129,7 @@ def test_a_behaviour_run_is_extended_not_restarted(behavior_run, monkeypatch):
     state = torch.load(behavior_run / "checkpoint.pt", weights_only=False)
     torch.save(state | {"hash": run_hash(old)}, behavior_run / "checkpoint.pt")
     trained = []
-    monkeypatch.setattr(train, "Trainer", lambda config, path, progress: type(
+    monkeypatch.setattr(train, "Trainer", lambda config, path, progress, **_: type(
         "T", (), {"fit": lambda self: trained.append(config) or {}})())
     zoo.train_behavior("hopper", progress=False)  # no --steps: the recorded budget
     assert trained[-1]["train"]["steps"] == 60_000 and RunDir(behavior_run).result() == {}

@@ -124,15 +124,16 @@ def _behavior_steps_done(family: str) -> int:
         return 0
     if (run / "result.json").is_file():
         return _recorded_steps(family)
-    steps = [int(row["step"]) for row in _behavior_metrics(family)]  # evaluation steps
-    checkpoint_every = behavior_run_config(family)["train"]["checkpoint_every"]
-    return max((s for s in steps if s % checkpoint_every == 0), default=0)
+    # mmap: the step without reading the replay buffer
+    return int(torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=False,
+                          mmap=True)["step"])
 
 
 # The SAC run behind each environment's medium, medium-replay and expert datasets: checkpoint,
 # deterministic and stochastic evaluation (5 episodes) and a policy snapshot every 10k steps.
 BEHAVIOR_STEPS = {"hopper": 1_000_000, "walker2d": 1_000_000, "halfcheetah": 3_000_000}
 BEHAVIOR_SEED = 0
+SNAPSHOT_EVERY = 10_000
 
 
 def behavior_run_config(family: str, steps: int | None = None) -> dict:
@@ -143,8 +144,9 @@ def behavior_run_config(family: str, steps: int | None = None) -> dict:
     steps = steps or _recorded_steps(family) or BEHAVIOR_STEPS[family]
     return resolve_config(TrainConfig(
         algo="sac", env=family, online=True, steps=steps, random_steps=10_000,
-        buffer_capacity=steps, seed=BEHAVIOR_SEED, eval_every=10_000, eval_episodes=5,
-        eval_stochastic=True, snapshot_every=10_000, checkpoint_every=50_000, log_every=10_000))
+        buffer_capacity=steps, seed=BEHAVIOR_SEED, eval_every=SNAPSHOT_EVERY, eval_episodes=5,
+        eval_stochastic=True, snapshot_every=SNAPSHOT_EVERY, checkpoint_every=50_000,
+        log_every=SNAPSHOT_EVERY))
 
 
 def behavior_run_dir(family: str) -> Path:
@@ -176,7 +178,9 @@ def train_behavior(family: str, steps: int | None = None, progress: bool = True)
         config = behavior_run_config(family, steps or recorded)
         if recorded is not None and config["train"]["steps"] != recorded:
             _extend(run, family, config, recorded)
-        return Trainer(config, run.path, progress).fit()
+        # A resume checkpoint at every snapshot (the config's 50k names the runs made before):
+        # a kill loses at most 10k steps.
+        return Trainer(config, run.path, progress, checkpoint_every=SNAPSHOT_EVERY).fit()
 
 
 def _extend(run, family: str, config: dict, recorded: int) -> None:
