@@ -137,6 +137,23 @@ The zoo's own references: {REFERENCE_EPISODES} seeded episodes of a uniform rand
 of the expert snapshot, on the v5 environment.
 
 {pd.DataFrame(references).to_markdown(index=False)}
+{_two_runs(manifest)}"""
+
+
+def _two_runs(manifest: dict) -> str:
+    """Where the medium snapshot came from another SAC run than the current one's."""
+    families = [family for family, entry in manifest["envs"].items()
+                if entry.get("policies", {}).get("medium", {}).get("this_run", "")
+                .startswith("differs")]
+    if not families:
+        return ""
+    names = " and ".join(ENVS[family].gym_id for family in families)
+    return f"""
+{names}: the medium snapshot (and so the medium file) comes from an earlier SAC run of the
+same recipe, seed and settings, trained with older code; the run in the cache is its rerun,
+which differs from it (the manifest's `this_run`), and the expert snapshot and the
+medium-replay file come from the rerun. Their medium-expert files therefore stitch the rollouts
+of two runs' policies, where D4RL's came from one run.
 """
 
 
