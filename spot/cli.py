@@ -177,6 +177,7 @@ def cmd_datasets_list(args: argparse.Namespace) -> int:
     from spot.envs import ENVS
 
     manifest = read_manifest()
+    width = max(len(f"zoo/{family}-{level}") for family in ENVS for level in LEVELS)
     for family in ENVS:
         for level in LEVELS:
             name = f"zoo/{family}-{level}"
@@ -188,7 +189,7 @@ def cmd_datasets_list(args: argparse.Namespace) -> int:
             stats = manifest["datasets"].get(name, {})
             score = (f"  score {stats['normalized_score']:.1f}" if "normalized_score" in stats
                      else "")
-            print(f"{name:<28} {state}{score}")
+            print(f"{name:<{width}}  {state}{score}")
     return 0
 
 
