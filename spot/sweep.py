@@ -532,7 +532,7 @@ def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: flo
     queue, running = list(queue), {}
     broken = False
     while (queue or running) and not broken:
-        while queue and len(running) < jobs and not broken:
+        while queue and len(running) < jobs:
             try:
                 future = pool.submit(_train_cell, queue[0].config, str(queue[0].run_dir),
                                      threads)

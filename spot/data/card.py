@@ -143,8 +143,7 @@ of the expert snapshot, on the v5 environment.
 def _two_runs(manifest: dict) -> str:
     """Where the medium snapshot came from another SAC run than the current one's."""
     families = [family for family, entry in manifest["envs"].items()
-                if entry.get("policies", {}).get("medium", {}).get("this_run", "")
-                .startswith("differs")]
+                if zoo.medium_from_other_run(entry)]
     if not families:
         return ""
     names = " and ".join(ENVS[family].gym_id for family in families)

@@ -381,6 +381,15 @@ def snapshot_return(family: str, path: Path, episodes: int) -> float:
         evaluator.close()
 
 
+# How a manifest's medium policy says the run in the cache is not the run that made it.
+OTHER_RUN = "differs from the run that made it"
+
+
+def medium_from_other_run(entry: dict) -> bool:
+    """Whether an env's shipped medium policy came from another SAC run than the cached one."""
+    return entry.get("policies", {}).get("medium", {}).get("this_run", "").startswith(OTHER_RUN)
+
+
 def select_policies(family: str, expert_now: bool = False) -> dict:
     """Pick the medium and expert snapshots of ``family``'s SAC run and ship them.
 
@@ -414,7 +423,7 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
             shipped["medium"]["this_run"] = "made it"
         else:
             shipped["medium"]["this_run"] = (
-                f"differs from the run that made it (its snapshot at step "
+                f"{OTHER_RUN} (its snapshot at step "
                 f"{shipped['medium']['step']:,} has another checksum); the shipped policy and "
                 f"its datasets are kept, and medium-replay ends at this run's own first "
                 f"in-band snapshot")
