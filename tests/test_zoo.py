@@ -205,6 +205,61 @@ def test_collection_is_bit_for_bit_reproducible_and_verified(behavior_run):
     assert zoo.content_checksum(path) == first
 
 
+def test_the_collecting_policy_is_the_snapshots_network(behavior_run):
+    zoo.select_policies("hopper")
+    policy = zoo.SnapshotPolicy(zoo.policy_path("hopper", "medium"), "hopper")
+    observations = np.random.default_rng(0).normal(size=(50, 11))
+    with torch.no_grad():
+        mean, log_std = policy.actor(torch.as_tensor(observations[None]))
+    mean, log_std = mean[0].numpy(), log_std[0].numpy()
+    actions, log_probs = zip(*(policy(obs, np.random.default_rng(i))
+                               for i, obs in enumerate(observations)), strict=True)
+    noise = np.stack([np.random.default_rng(i).standard_normal(3) for i in range(50)])
+    u = mean + np.exp(log_std) * noise
+    np.testing.assert_allclose(np.stack(actions), np.tanh(u), rtol=1e-6, atol=1e-7)
+    expected = (np.sum(-0.5 * noise**2 - log_std - 0.5 * np.log(2 * np.pi), axis=1)
+                - np.sum(2 * (np.log(2) - u - np.logaddexp(0, -2 * u)), axis=1))
+    np.testing.assert_allclose(log_probs, expected, rtol=1e-9)
+    outputs = np.stack([policy.network(obs) for obs in observations])
+    np.testing.assert_allclose(outputs, np.concatenate([mean, log_std], axis=1), rtol=1e-9,
+                               atol=1e-12)
+
+
+# Another CPU kind, as far as one machine can play it: MKL's branch for any x86 CPU, torch's
+# and numpy's kernels without AVX2 or AVX-512.
+OTHER_KERNELS = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default",
+                 "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR"}
+COLLECT = """
+import hashlib, sys
+import numpy as np
+import gymnasium as gym
+import spot.data.zoo as zoo
+policy = zoo.SnapshotPolicy(sys.argv[1], "hopper")
+outputs = [policy.network(obs) for obs in np.random.default_rng(0).normal(size=(200, 11))]
+rows = zoo.rollout(gym.make("Hopper-v5"), policy, 300, seed=1, progress=False)
+digest = hashlib.sha256(np.stack(outputs).tobytes())
+for key in sorted(rows):
+    digest.update(rows[key].tobytes())
+print(digest.hexdigest())
+"""
+
+
+def test_collection_does_not_depend_on_the_cpus_kernels(behavior_run):
+    """The policy's float64 outputs, to the last bit, and so the rollout's rows, are the same
+    whichever kernels torch, MKL and numpy pick for this CPU (the torch network's are not:
+    MKL's compatible branch moves them by about 1e-12 here)."""
+    import os
+    import subprocess
+    import sys
+
+    zoo.select_policies("hopper")
+    command = [sys.executable, "-c", COLLECT, str(zoo.policy_path("hopper", "medium"))]
+    digests = {subprocess.run(command, env=os.environ | kernels, check=True, text=True,
+                              capture_output=True).stdout
+               for kernels in ({}, OTHER_KERNELS)}
+    assert len(digests) == 1
+
+
 def test_verify_catches_a_changed_file(behavior_run, monkeypatch, capsys):
     from spot.cli import main
 

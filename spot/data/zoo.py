@@ -22,6 +22,7 @@ import csv
 import difflib
 import hashlib
 import json
+import math
 import os
 import re
 import shutil
@@ -260,17 +261,58 @@ def rollout(env: gym.Env, policy: Policy, size: int, seed: int,
             for key, values in columns.items()}
 
 
+class FixedOrderMLP:
+    """A ReLU MLP's forward pass for one input, in float64, from elementwise IEEE operations
+    in one fixed order: each product rounded once, each output's products summed as a binary
+    tree over the inputs (padded with zeros to a power of two), then the bias.
+
+    A BLAS library picks its kernels, and with them the order of its sums, by CPU (MKL has
+    branches for AVX-512, AVX2 and other vendors' CPUs; OpenBLAS one per core type), so its
+    float64 results differ in the last bits between machines, and a rollout's float32 action
+    then rounds the other way every few million steps (measured: MKL's compatible branch moves
+    these policies' outputs by up to 8e-12, about 0.1 to 2 changed actions per 1M-row file).
+    Elementwise additions and multiplications round the same on every IEEE machine.
+    """
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]]):
+        self.layers = []
+        for weight, bias in layers:  # weight (in, out)
+            padded = np.zeros((1 << (len(weight) - 1).bit_length(), weight.shape[1]))
+            padded[:len(weight)] = weight
+            self.layers.append((padded, np.asarray(bias, dtype=np.float64)))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        for i, (weight, bias) in enumerate(self.layers):
+            inputs = np.zeros(len(weight))
+            inputs[:len(x)] = x
+            terms = weight * inputs[:, None]
+            while len(terms) > 1:
+                half = len(terms) // 2
+                terms = terms[:half] + terms[half:]
+            x = terms[0] + bias
+            if i < len(self.layers) - 1:
+                x = np.maximum(x, 0.0)
+        return x
+
+
+def _softplus(x: float) -> float:
+    return max(x, 0.0) + math.log1p(math.exp(-abs(x)))
+
+
 class SnapshotPolicy:
     """A SAC policy snapshot acting stochastically, its noise drawn from numpy's generator so a
     collection is a pure function of (snapshot, seed).
 
-    The network runs in float64 and its action is rounded to float32: float32 matrix kernels
-    round differently on different CPUs (AVX2, AVX-512, ...), and in a chaotic simulator one
-    different last bit changes every later step, whereas float64's differences practically
-    never survive the rounding. That is what lets another machine regenerate a file bit for bit.
+    Collection runs the network through `FixedOrderMLP` and the squashing through Python's
+    math (the C library's exp, tanh and log, not numpy's vectorised ones, which differ by CPU
+    in the last bit), and rounds only the action to float32: in a chaotic simulator one
+    different bit changes every later step, so this is what lets any x86-64 machine with the
+    same library versions regenerate a file bit for bit. ``batch_mode`` and ``batch_sample``
+    (evaluations, not collection) use the torch network.
     """
 
     def __init__(self, path: Path, family: str):
+        from spot.nets import MemberLinear
         from spot.sac import SACConfig, TanhGaussianActor
 
         self.info = env_info(family)
@@ -279,17 +321,27 @@ class SnapshotPolicy:
                                            self.info.max_action, SACConfig().hidden)
         self.actor.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
         self.actor.double().eval()
+        self.network = FixedOrderMLP([
+            (layer.weight[0].detach().numpy(), layer.bias[0, 0].detach().numpy())
+            for layer in self.actor.net.net if isinstance(layer, MemberLinear)])
 
     def __call__(self, observation: np.ndarray, rng: np.random.Generator):
-        obs = torch.as_tensor(observation[None, None], dtype=torch.float64)
-        with torch.no_grad():
-            mean, log_std = (x[0, 0].numpy() for x in self.actor(obs))
-        noise = rng.standard_normal(mean.shape)
-        u = mean + np.exp(log_std) * noise
-        log_prob = (np.sum(-0.5 * noise**2 - log_std - 0.5 * np.log(2 * np.pi))
-                    - np.sum(2 * (np.log(2) - u - np.logaddexp(0, -2 * u)))
-                    - len(u) * np.log(self.info.max_action))
-        return (self.info.max_action * np.tanh(u)).astype(np.float32), float(log_prob)
+        from spot.sac import LOG_STD_MAX, LOG_STD_MIN
+
+        output = self.network(np.asarray(observation, dtype=np.float64)).tolist()
+        act_dim, max_action = self.info.act_dim, self.info.max_action
+        noise = rng.standard_normal(act_dim).tolist()
+        action = np.empty(act_dim, dtype=np.float32)
+        log_prob = -act_dim * math.log(max_action)
+        for i, (mean, log_std, z) in enumerate(zip(output[:act_dim], output[act_dim:], noise,
+                                                   strict=True)):
+            log_std = min(max(log_std, LOG_STD_MIN), LOG_STD_MAX)
+            u = mean + math.exp(log_std) * z
+            action[i] = max_action * math.tanh(u)
+            # log N(u; mean, std) - log |d tanh(u) / du|, as TanhGaussianActor.sample
+            log_prob += (-0.5 * z * z - log_std - 0.5 * math.log(2 * math.pi)
+                         - 2 * (math.log(2) - u - _softplus(-2 * u)))
+        return action, log_prob
 
     def batch_mode(self, observations: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -712,7 +764,11 @@ def verify(progress: bool = True) -> list[str]:
             problems.append(
                 f"{dataset_id}: checksum is {actual['checksum'][:12]}…, manifest says "
                 f"{expected['checksum'][:12]}…, while its statistics agree to 1e-5: the same "
-                f"recipe, its floats rounded differently ({where})")
+                f"recipe, its floats rounded differently ({where})" + (
+                    "" if dataset_id.endswith("-medium-replay") else
+                    f"; a file collected before 2026-12-16, when the policy's sums took one "
+                    f"fixed order, can differ so: spot datasets generate {dataset_id} "
+                    f"remakes it"))
             continue
         problems += [f"{dataset_id}: {key} is {actual[key]}, manifest says {expected[key]}"
                      for key in differ]
