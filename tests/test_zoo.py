@@ -226,9 +226,9 @@ def test_the_collecting_policy_is_the_snapshots_network(behavior_run):
 
 
 # Another CPU kind, as far as one machine can play it: MKL's branch for any x86 CPU, torch's
-# and numpy's kernels without AVX2 or AVX-512.
+# kernels without AVX2 or AVX-512, numpy's without any of the extensions it dispatches to.
 OTHER_KERNELS = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default",
-                 "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR"}
+                 "NPY_DISABLE_CPU_FEATURES": " ".join(np._core._multiarray_umath.__cpu_dispatch__)}
 COLLECT = """
 import hashlib, sys
 import numpy as np
