@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import csv
+import os
+import subprocess
+import sys
 
 import h5py
 import numpy as np
@@ -248,10 +251,6 @@ def test_collection_does_not_depend_on_the_cpus_kernels(behavior_run):
     """The policy's float64 outputs, to the last bit, and so the rollout's rows, are the same
     whichever kernels torch, MKL and numpy pick for this CPU (the torch network's are not:
     MKL's compatible branch moves them by about 1e-12 here)."""
-    import os
-    import subprocess
-    import sys
-
     zoo.select_policies("hopper")
     command = [sys.executable, "-c", COLLECT, str(zoo.policy_path("hopper", "medium"))]
     digests = {subprocess.run(command, env=os.environ | kernels, check=True, text=True,
