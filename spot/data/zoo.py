@@ -313,7 +313,7 @@ class SnapshotPolicy:
 
     def __init__(self, path: Path, family: str):
         from spot.nets import MemberLinear
-        from spot.sac import SACConfig, TanhGaussianActor
+        from spot.sac import LOG_STD_MAX, LOG_STD_MIN, SACConfig, TanhGaussianActor
 
         self.info = env_info(family)
         with torch.random.fork_rng(devices=[]):  # initialisation must not move the caller's RNG
@@ -324,10 +324,9 @@ class SnapshotPolicy:
         self.network = FixedOrderMLP([
             (layer.weight[0].detach().numpy(), layer.bias[0, 0].detach().numpy())
             for layer in self.actor.net.net if isinstance(layer, MemberLinear)])
+        self.log_std_bounds = LOG_STD_MIN, LOG_STD_MAX
 
     def __call__(self, observation: np.ndarray, rng: np.random.Generator):
-        from spot.sac import LOG_STD_MAX, LOG_STD_MIN
-
         output = self.network(np.asarray(observation, dtype=np.float64)).tolist()
         act_dim, max_action = self.info.act_dim, self.info.max_action
         noise = rng.standard_normal(act_dim).tolist()
@@ -335,7 +334,7 @@ class SnapshotPolicy:
         log_prob = -act_dim * math.log(max_action)
         for i, (mean, log_std, z) in enumerate(zip(output[:act_dim], output[act_dim:], noise,
                                                    strict=True)):
-            log_std = min(max(log_std, LOG_STD_MIN), LOG_STD_MAX)
+            log_std = min(max(log_std, self.log_std_bounds[0]), self.log_std_bounds[1])
             u = mean + math.exp(log_std) * z
             action[i] = max_action * math.tanh(u)
             # log N(u; mean, std) - log |d tanh(u) / du|, as TanhGaussianActor.sample
@@ -751,6 +750,7 @@ def verify(progress: bool = True) -> list[str]:
         if not path.is_file():
             continue
         actual = _file_stats(dataset_id)
+        _, level = parse_zoo_id(dataset_id)
         differ = [key for key, value in expected.items() if key in actual and not (
             actual[key] == value or isinstance(value, float) and np.isclose(value, actual[key]))]
         if differ == ["checksum"]:
@@ -765,7 +765,7 @@ def verify(progress: bool = True) -> list[str]:
                 f"{dataset_id}: checksum is {actual['checksum'][:12]}…, manifest says "
                 f"{expected['checksum'][:12]}…, while its statistics agree to 1e-5: the same "
                 f"recipe, its floats rounded differently ({where})" + (
-                    "" if dataset_id.endswith("-medium-replay") else
+                    "" if level == "medium-replay" else
                     f"; a file collected before 2026-12-16, when the policy's sums took one "
                     f"fixed order, can differ so: spot datasets generate {dataset_id} "
                     f"remakes it"))
