@@ -173,12 +173,12 @@ def cmd_datasets_generate(args: argparse.Namespace) -> int:
         path = generate(name, args.size, progress=not args.quiet)
         print(path)
         if args.record:
-            print(json.dumps(record(name)))
+            print(json.dumps(record(name, progress=not args.quiet)))
     return 0
 
 
 def cmd_datasets_list(args: argparse.Namespace) -> int:
-    from spot.data.zoo import LEVELS, policy_path, read_manifest, zoo_path
+    from spot.data.zoo import LEVELS, read_manifest, zoo_path, zoo_unavailable
     from spot.envs import ENVS
 
     manifest = read_manifest()
@@ -186,11 +186,9 @@ def cmd_datasets_list(args: argparse.Namespace) -> int:
     for family in ENVS:
         for level in LEVELS:
             name = f"zoo/{family}-{level}"
-            needs = {"medium": ["medium"], "expert": ["expert"],
-                     "medium-expert": ["medium", "expert"]}.get(level, [])
             state = "cached" if zoo_path(name).is_file() else (
-                "generatable" if all(policy_path(family, n).is_file() for n in needs)
-                and level != "medium-replay" else "needs the SAC behaviour run")
+                "generatable" if zoo_unavailable(name) is None
+                else "needs the SAC behaviour run")
             stats = manifest["datasets"].get(name, {})
             score = (f"  score {stats['normalized_score']:.1f}" if "normalized_score" in stats
                      else "")

@@ -276,6 +276,17 @@ def test_online_run_resumes_mid_episode_bit_for_bit(tmp_path):
     assert segments[1]["from_step"] % 300 == 0 and segments[1]["from_step"] > 0
     assert {"commit", "threads", "torch", "started_at"} <= set(segments[1])
     assert json.loads((killed / "result.json").read_text())["segments"] == segments
+    # The run's buffer is what its actions replay into, across the kill (the zoo ships a
+    # behaviour run's medium-replay as its actions).
+    from spot.data.zoo import replay_actions
+
+    buffer = torch.load(killed / "checkpoint.pt", weights_only=False)["buffer"]
+    rows = {key: value[0].numpy() for key, value in buffer["data"].items()}
+    replayed = replay_actions("hopper", rows["actions"], progress=False)
+    assert rows["terminals"].sum() > 0
+    for key, value in rows.items():
+        expected = value > 0.5 if key in ("terminals", "timeouts") else value
+        assert np.array_equal(replayed[key], expected), key
 
 
 def test_settings_added_later_keep_the_names_of_earlier_runs():

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import os
 import subprocess
 import sys
@@ -14,6 +15,13 @@ import torch
 import spot.data.zoo as zoo
 from spot import data
 from spot.sac import TanhGaussianActor
+
+
+@functools.cache
+def random_run_rows() -> dict[str, np.ndarray]:
+    """A behaviour run's buffer as its environment feed fills it, here with random actions."""
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(30_000, 3)).astype(np.float32)
+    return zoo.replay_actions("hopper", actions, progress=False)
 
 
 @pytest.fixture
@@ -34,16 +42,11 @@ def behavior_run(tmp_path, monkeypatch):
             actor = TanhGaussianActor(1, 11, 3, 1.0)
             torch.save(actor.state_dict(), run / "snapshots" / f"step_{step:08d}.pt")
             writer.writerow([step, 0, value + 100, value, value / 32.5])
-    n = 60_000
-    rng = np.random.default_rng(0)
-    terminals = np.zeros(n, dtype=np.float32)
-    terminals[99::100] = 1
+    rows = random_run_rows()
+    n = len(rows["actions"])
     buffer = {"size": n, "pointer": n, "data": {
-        "observations": torch.as_tensor(rng.normal(size=(1, n, 11)), dtype=torch.float32),
-        "actions": torch.as_tensor(rng.uniform(-1, 1, size=(1, n, 3)), dtype=torch.float32),
-        "rewards": torch.ones(1, n), "next_observations": torch.zeros(1, n, 11),
-        "terminals": torch.as_tensor(terminals)[None], "timeouts": torch.zeros(1, n)}}
-    torch.save({"buffer": buffer, "step": n, "elapsed_s": 600.0}, run / "checkpoint.pt")
+        key: torch.as_tensor(value, dtype=torch.float32)[None] for key, value in rows.items()}}
+    torch.save({"buffer": buffer, "step": n, "elapsed_s": 300.0}, run / "checkpoint.pt")
     (run / "result.json").write_text("{}")
     # Re-evaluation over more episodes (rollouts of these random actors would score ~0):
     # 50k, second by its 5-episode score, is the better policy.
@@ -94,22 +97,60 @@ def test_a_medium_policy_shipped_from_another_run_is_kept(behavior_run):
 
 
 def test_another_runs_medium_replay_is_dropped_even_at_the_same_step(behavior_run):
+    (behavior_run / "segments.json").write_text('[{"from_step": 0, "commit": "a"}]')
     zoo.select_policies("hopper")
     zoo.generate("zoo/hopper-medium-replay", progress=False)
     zoo.record("zoo/hopper-medium-replay")
     assert zoo.select_policies("hopper")["medium_replay"]["rows"] == 20_000  # same run: kept
     assert "zoo/hopper-medium-replay" in zoo.read_manifest()["datasets"]
     # A rerun with other code: in the band at 20k as well, but another snapshot there.
+    (behavior_run / "segments.json").write_text('[{"from_step": 0, "commit": "b"}]')
     torch.manual_seed(99)
     torch.save(TanhGaussianActor(1, 11, 3, 1.0).state_dict(),
                behavior_run / "snapshots" / "step_00020000.pt")
     entry = zoo.select_policies("hopper")
+    assert entry["earlier_runs"][0]["segments"] == [{"from_step": 0, "commit": "a"}]
+    assert entry["behavior_run"]["segments"] == [{"from_step": 0, "commit": "b"}]
     assert "differs from the run that made it" in entry["policies"]["medium"]["this_run"]
     assert entry["medium_replay"]["rows"] == 20_000
     assert entry["medium_replay"]["snapshot_sha256"] == zoo._file_sha(
         behavior_run / "snapshots" / "step_00020000.pt")
     assert not zoo.zoo_path("zoo/hopper-medium-replay").exists()
     assert "zoo/hopper-medium-replay" not in zoo.read_manifest()["datasets"]
+    assert "actions" not in entry["medium_replay"]  # its actions were the other run's
+    assert not zoo.action_log_path("hopper").exists()
+
+
+def test_medium_replay_ships_as_actions_that_replay_into_the_file(behavior_run):
+    """Recorded, medium-replay needs no SAC run: its shipped actions, replayed through the
+    run's environment feed, give the same file (bit for bit) where the run is absent."""
+    import shutil
+
+    zoo.select_policies("hopper")
+    path = zoo.generate("zoo/hopper-medium-replay", progress=False)  # from the run's buffer
+    zoo.record("zoo/hopper-medium-replay")
+    recorded = zoo.read_manifest()["datasets"]["zoo/hopper-medium-replay"]["checksum"]
+    actions = zoo.read_manifest()["envs"]["hopper"]["medium_replay"]["actions"]
+    assert actions["rows"] == 20_000 and zoo.action_log_path("hopper").is_file()
+    assert zoo.select_policies("hopper")["medium_replay"]["actions"] == actions  # same run: kept
+    shutil.rmtree(behavior_run)  # a fresh machine: no SAC run, no cached file
+    path.unlink()
+    assert zoo.zoo_unavailable("zoo/hopper-medium-replay") is None
+    zoo.generate("zoo/hopper-medium-replay", progress=False)
+    assert zoo.content_checksum(path) == recorded and zoo.verify() == []
+    tail = zoo.generate("zoo/hopper-medium-replay", size=1500, progress=False)
+    with h5py.File(tail) as small, h5py.File(path) as full:
+        assert np.array_equal(small["observations"][()], full["observations"][-1500:])
+    # A file its actions do not replay into is not shipped; a changed log is caught.
+    with h5py.File(path, "r+") as handle:
+        handle["next_observations"][5, 0] += 1.0
+    with pytest.raises(zoo.DatasetError, match="does not give its next_observations"):
+        zoo.record("zoo/hopper-medium-replay")
+    with open(zoo.action_log_path("hopper"), "ab") as handle:
+        handle.write(b"\0")
+    assert any(p.startswith("hopper medium-replay actions:") for p in zoo.verify())
+    with pytest.raises(zoo.DatasetError, match="another sha256"):
+        zoo.generate("zoo/hopper-medium-replay", size=100, progress=False)
 
 
 def test_a_shipped_expert_is_kept(behavior_run, monkeypatch):
@@ -197,7 +238,8 @@ def test_every_level_generates_in_d4rl_layout(behavior_run):
     assert 0 < cut <= 1500 and rows == min(3000, cut + 1500)
     replay = data.load("zoo/hopper-medium-replay", size=1500, view="transitions",
                        progress=False)
-    assert len(replay) == 1500 and replay.terminals.sum() == 15  # rows 18500..20000
+    expected = random_run_rows()["terminals"][18_500:20_000]  # the buffer's rows before 20k
+    assert len(replay) == 1500 and replay.terminals.sum() == expected.sum() > 0
 
 
 def test_collection_is_bit_for_bit_reproducible_and_verified(behavior_run):

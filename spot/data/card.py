@@ -150,10 +150,10 @@ def _two_runs(manifest: dict) -> str:
     names = " and ".join(filter(None, [", ".join(names[:-1]), names[-1]]))
     return f"""
 {names}: the medium snapshot (and so the medium file) comes from an earlier SAC run of the
-same recipe, seed and settings, trained with older code; the run in the cache is its rerun,
-which differs from it (the manifest's `this_run`), and the expert snapshot (where there is
-one) and the medium-replay file come from the rerun. Their medium-expert files therefore
-stitch the rollouts of two runs' policies, where D4RL's came from one run.
+same recipe, seed and settings, trained with older code; the expert snapshot (where there is
+one) and the medium-replay file come from reruns, which differ from it (the manifest's
+`this_run`; `behavior_run` and `earlier_runs` record each run's sittings). Their medium-expert
+files therefore stitch the rollouts of two runs' policies, where D4RL's came from one run.
 """
 
 

@@ -9,7 +9,8 @@ hold the MuJoCo state before the step and the behaviour policy's log-probability
 The recipe (specs/data.md section 8): one SAC run per environment (`train_behavior`), a policy
 snapshot and a stochastic evaluation every 10k steps; ``medium`` is 1M stochastic steps of the
 first snapshot whose stochastic return is in D4RL's medium band, ``medium-replay`` the run's
-replay buffer up to that snapshot, ``expert`` 1M stochastic steps of the best snapshot
+replay buffer up to that snapshot (shipped as its actions, which replay into the buffer on
+any machine), ``expert`` 1M stochastic steps of the best snapshot
 (re-evaluated over 50 episodes, and only at D4RL's expert level: normalised 90 or more; a run
 short of it is extended with more steps), ``medium-expert`` medium cut at its last episode end
 followed by expert, and ``random`` 1M uniform-random steps. The chosen snapshots are shipped
@@ -20,7 +21,9 @@ from __future__ import annotations
 
 import csv
 import difflib
+import gzip
 import hashlib
+import io
 import json
 import math
 import os
@@ -96,8 +99,8 @@ def ensure_zoo(dataset_id: str, size: int | None = None, progress: bool = True) 
 def zoo_unavailable(dataset_id: str, size: int | None = None) -> str | None:
     """Why zoo dataset ``dataset_id`` cannot be made here, or None when it is cached or can be
     generated: random always; medium and expert from shipped policies; medium-expert from
-    those or the cached halves; medium-replay from the SAC run's buffer once it holds the
-    medium snapshot's step."""
+    those or the cached halves; medium-replay from its shipped actions, or from the SAC run's
+    buffer once it holds the medium snapshot's step."""
     family, level = parse_zoo_id(dataset_id)
     if zoo_path(dataset_id, size).is_file() or level == "random":
         return None
@@ -106,7 +109,7 @@ def zoo_unavailable(dataset_id: str, size: int | None = None) -> str | None:
         stop = _medium_replay_rows(family)
         if stop is None:
             return f"no medium snapshot for {family} in the zoo yet ({train})"
-        if _behavior_steps_done(family) < stop:
+        if _action_log(family) is None and _behavior_steps_done(family) < stop:
             return (f"{dataset_id} is not cached and needs the SAC run's buffer up to step "
                     f"{stop:,} (spot datasets train-behavior {family})")
         return None
@@ -498,12 +501,16 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
             chosen["expert"]["reevaluated"] = expert
     from spot.runs import RunDir
 
+    segments = RunDir(behavior_run_dir(family)).segments()
+    previous = entry.get("behavior_run", {}).get("segments")
+    if previous and previous[:1] != segments[:1]:  # another run (known by its first sitting)
+        entry.setdefault("earlier_runs", []).append(entry["behavior_run"])
     entry["behavior_run"] = {
         "config": behavior_run_config(family), "steps_trained": int(rows[-1]["step"]) if rows
         else 0, "medium_band": [low, high],
         # The code and machine of each sitting: a rerun repeats the run bit for bit only with
         # the same code, library versions and thread count, segment by segment.
-        "segments": RunDir(behavior_run_dir(family)).segments(),
+        "segments": segments,
         "selection": f"medium: first snapshot whose 5-episode stochastic return is in the "
                      f"band; expert: of the {EXPERT_CANDIDATES} snapshots with the best "
                      f"5-episode stochastic return, the best over {EXPERT_EPISODES} episodes, "
@@ -521,22 +528,22 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
         if recorded and (recorded.get("rows") != medium_step
                          or None not in (recorded_sha, own_sha) and recorded_sha != own_sha):
             _forget_dataset(manifest, f"zoo/{family}-medium-replay")  # another run's buffer
+        shipped_actions = entry.get("medium_replay", {}).get("actions")
         state = torch.load(checkpoint, map_location="cpu", weights_only=False)
         rate = state["step"] / max(state["elapsed_s"], 1e-9)
         entry["medium_replay"] = {
             "rows": medium_step, "snapshot_sha256": own_sha,
             "behavior_steps_per_s": round(rate, 1),
-            "how": f"rerun the recorded SAC run (spot datasets train-behavior {family}) to "
-                   f"step {medium_step} or beyond, then spot datasets generate "
-                   f"zoo/{family}-medium-replay; its buffer's first {medium_step} rows are the "
-                   f"dataset. The run repeats bit for bit only with the same code "
-                   f"(behavior_run.segments: each sitting's commit, from its first step), "
+            "how": f"the buffer's first {medium_step} rows are the dataset; once recorded "
+                   f"(spot datasets generate zoo/{family}-medium-replay --record), its actions "
+                   f"are shipped and replay into those rows anywhere. A SAC rerun repeats the "
+                   f"buffer bit for bit only with the same code (behavior_run.segments), "
                    f"library versions, thread count and CPU kind (torch picks kernels by the "
-                   f"CPU's vector instructions, segments' cpu_capability): otherwise the rerun "
-                   f"is another run of the same recipe (a rerun at a later commit differed "
-                   f"by step 180,000; Hopper's rerun at its recorded commit and thread count "
-                   f"on an AVX-512 Xeon made another file)",
+                   f"CPU's vector instructions): otherwise it is another run of the recipe, "
+                   f"whose own file replaces the recorded one",
             "estimated_hours": round(medium_step / rate / 3600, 2)}
+        if shipped_actions is not None:
+            entry["medium_replay"]["actions"] = shipped_actions
     for level, row in chosen.items():
         step = int(row["step"])
         target = policy_path(family, level)
@@ -554,10 +561,17 @@ def select_policies(family: str, expert_now: bool = False) -> dict:
 
 
 def _forget_dataset(manifest: dict, dataset_id: str) -> None:
-    """Drop a dataset whose recipe input changed: its manifest entry and its cached file."""
-    if manifest["datasets"].pop(dataset_id, None) is not None or zoo_path(dataset_id).is_file():
-        print(f"{dataset_id}: its source changed; the cached file and manifest entry are "
-              f"dropped (regenerate it)")
+    """Drop a dataset whose recipe input changed: its manifest entry, its cached file and
+    (medium-replay) its shipped actions."""
+    family, level = parse_zoo_id(dataset_id)
+    actions = None
+    if level == "medium-replay":
+        actions = manifest["envs"].get(family, {}).get("medium_replay", {}).pop("actions", None)
+        action_log_path(family).unlink(missing_ok=True)
+    if (manifest["datasets"].pop(dataset_id, None) is not None or actions is not None
+            or zoo_path(dataset_id).is_file()):
+        print(f"{dataset_id}: its source changed; the cached file, shipped actions and "
+              f"manifest entry are dropped (regenerate it)")
     zoo_path(dataset_id).unlink(missing_ok=True)
 
 
@@ -598,9 +612,20 @@ def _collect(family: str, policy: Policy, size: int, seed: int, progress: bool,
         env.close()
 
 
-def _medium_replay(dataset_id: str, family: str, size: int | None) -> tuple[dict, dict]:
-    """The SAC run's replay buffer up to the medium snapshot (the last ``size`` rows of it)."""
+def _medium_replay(dataset_id: str, family: str, size: int | None,
+                   progress: bool) -> tuple[dict, dict]:
+    """The SAC run's replay buffer up to the medium snapshot (the last ``size`` rows of it):
+    replayed from the shipped actions, or, before they are shipped, read from the run."""
     stop = _medium_replay_rows(family)
+    start = 0 if size is None or stop is None else max(0, stop - size)
+    extra = {"behavior_step": stop, "buffer_rows": [start, stop]}
+    if _action_log(family) is not None:
+        actions = read_action_log(family)
+        if len(actions) != stop:
+            raise DatasetError(f"{dataset_id}: the shipped actions hold {len(actions):,} rows, "
+                               f"the manifest's medium-replay {stop:,}")
+        rows = replay_actions(family, actions, progress, dataset_id)
+        return {key: value[start:] for key, value in rows.items()}, extra
     checkpoint = behavior_run_dir(family) / "checkpoint.pt"
     if stop is None or not checkpoint.is_file():
         raise DatasetError(f"{dataset_id}: needs the SAC behaviour run's replay buffer "
@@ -611,11 +636,74 @@ def _medium_replay(dataset_id: str, family: str, size: int | None) -> tuple[dict
     if buffer["size"] < stop:
         raise DatasetError(f"{dataset_id}: the behaviour run holds {buffer['size']} steps, "
                            f"the medium snapshot is at step {stop}")
-    start = 0 if size is None else max(0, stop - size)
     arrays = {key: value[0, start:stop].numpy() for key, value in buffer["data"].items()}
-    arrays["terminals"] = arrays["terminals"] > 0.5
-    arrays["timeouts"] = arrays["timeouts"] > 0.5
-    return arrays, {"behavior_step": stop, "buffer_rows": [start, stop]}
+    return _as_dataset_rows(arrays), extra
+
+
+def _as_dataset_rows(buffer_rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A replay buffer's float columns with D4RL's boolean terminals and timeouts."""
+    return buffer_rows | {key: buffer_rows[key] > 0.5 for key in ("terminals", "timeouts")}
+
+
+# medium-replay ships as the SAC run's actions: replayed through the run's own environment
+# feed, they rebuild its buffer on any machine, while the run itself repeats only on the CPU
+# kind it ran on (its gradient steps sum in the kernels' orders).
+def action_log_path(family: str) -> Path:
+    return ASSETS / "replays" / f"{family}-medium-replay-actions.npy.gz"
+
+
+def _action_log(family: str) -> dict | None:
+    """The manifest's entry for ``family``'s shipped medium-replay actions, if any."""
+    return read_manifest()["envs"].get(family, {}).get("medium_replay", {}).get("actions")
+
+
+def read_action_log(family: str) -> np.ndarray:
+    entry, path = _action_log(family), action_log_path(family)
+    if not path.is_file():
+        raise DatasetError(f"zoo/{family}-medium-replay: its shipped actions {path} are missing")
+    if _file_sha(path) != entry["sha256"]:
+        raise DatasetError(f"zoo/{family}-medium-replay: {path} has another sha256 than the "
+                           f"manifest's")
+    with gzip.open(path, "rb") as handle:
+        return np.load(io.BytesIO(handle.read()), allow_pickle=False)
+
+
+def write_action_log(family: str, actions: np.ndarray) -> dict:
+    """Ship ``actions`` as ``family``'s medium-replay: the same bytes for the same actions."""
+    raw = io.BytesIO()
+    np.save(raw, np.ascontiguousarray(actions, dtype=np.float32), allow_pickle=False)
+    packed = io.BytesIO()
+    with gzip.GzipFile(fileobj=packed, mode="wb", compresslevel=9, mtime=0) as handle:
+        handle.write(raw.getvalue())
+    path = action_log_path(family)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_suffix(".tmp")
+    temporary.write_bytes(packed.getvalue())
+    os.replace(temporary, path)
+    return {"file": str(path.relative_to(ASSETS)), "sha256": _file_sha(path),
+            "rows": int(len(actions))}
+
+
+def replay_actions(family: str, actions: np.ndarray, progress: bool = True,
+                   description: str = "") -> dict[str, np.ndarray]:
+    """The rows the SAC behaviour run's environment gave for its ``actions``: the trainer's
+    `EnvironmentFeed` (the same reset seeds, time limit and float32 casts) stepped with them,
+    into a buffer like the run's."""
+    from spot.normalization import StateNormalizer
+    from spot.online import EnvironmentFeed, ReplayBuffer
+
+    info = env_info(family)
+    buffer = ReplayBuffer(1, len(actions), info.obs_dim, info.act_dim, torch.device("cpu"))
+    identity = StateNormalizer.from_observations(np.zeros((1, info.obs_dim), np.float32),
+                                                 enabled=False)  # as the SAC run's
+    feed = EnvironmentFeed(family, [BEHAVIOR_SEED], buffer, identity)
+    try:
+        for action in tqdm(actions, desc=description, unit="step", disable=not progress,
+                           mininterval=1.0):
+            feed.step(action[None])
+    finally:
+        feed.close()
+    return _as_dataset_rows(buffer.rows(0, len(actions)))
 
 
 def _medium_replay_rows(family: str) -> int | None:
@@ -667,7 +755,7 @@ def generate(dataset_id: str, size: int | None = None, progress: bool = True) ->
         extra = {"behavior_step": read_manifest()["envs"][family]["policies"][level]["step"],
                  "policy_sha256": _file_sha(path)}
     elif level == "medium-replay":
-        arrays, extra = _medium_replay(dataset_id, family, size)
+        arrays, extra = _medium_replay(dataset_id, family, size, progress)
         recipe = "replay buffer of the SAC run up to the medium snapshot"
     else:
         arrays, extra = _medium_expert(family, size, progress)
@@ -706,10 +794,15 @@ def _file_stats(dataset_id: str) -> dict:
     return dataset_stats(arrays, family) | {"checksum": content_checksum(path)}
 
 
-def record(dataset_id: str) -> dict:
-    """Add a generated full-size dataset's statistics and checksum to the manifest."""
+def record(dataset_id: str, progress: bool = False) -> dict:
+    """Add a generated full-size dataset's statistics and checksum to the manifest; a
+    medium-replay file's actions are shipped too, once replaying them gives the file."""
     entry = _file_stats(dataset_id) | {"made_on": _made_on()}
+    family, level = parse_zoo_id(dataset_id)
+    actions = _ship_actions(dataset_id, family, progress) if level == "medium-replay" else None
     manifest = read_manifest()
+    if actions is not None:
+        manifest["envs"][family]["medium_replay"]["actions"] = actions
     previous = manifest["datasets"].get(dataset_id, {})
     if previous.get("checksum") not in (None, entry["checksum"]):
         entry["replaces"] = {key: previous[key] for key in ("checksum", "made_on")
@@ -719,6 +812,23 @@ def record(dataset_id: str) -> dict:
                             "numpy": np.__version__, "torch": torch.__version__}
     write_manifest(manifest)
     return entry
+
+
+def _ship_actions(dataset_id: str, family: str, progress: bool) -> dict:
+    """Write the actions of cached ``dataset_id`` (a medium-replay file) as its shipped
+    actions, after checking that replaying them gives every array of the file."""
+    with h5py.File(zoo_path(dataset_id), "r") as handle:
+        arrays = {key: handle[key][()] for key in ROW_KEYS}
+    stop = _medium_replay_rows(family)
+    if len(arrays["actions"]) != stop:
+        raise DatasetError(f"{dataset_id}: the cached file holds {len(arrays['actions']):,} "
+                           f"rows, the manifest's medium-replay {stop:,}")
+    replayed = replay_actions(family, arrays["actions"], progress, f"{dataset_id} (replay)")
+    differ = [key for key in ROW_KEYS if not np.array_equal(replayed[key], arrays[key])]
+    if differ:
+        raise DatasetError(f"{dataset_id}: replaying the file's actions does not give its "
+                           f"{', '.join(differ)}; its actions are not shipped")
+    return write_action_log(family, arrays["actions"])
 
 
 def _made_on() -> dict:
@@ -731,9 +841,9 @@ def _made_on() -> dict:
 
 
 def verify(progress: bool = True) -> list[str]:
-    """Check the shipped behaviour policies' checksums, and recompute checksum and
-    statistics of every cached full-size file in the manifest; returns one line per problem
-    (empty when all agree)."""
+    """Check the shipped behaviour policies' and medium-replay actions' checksums, and
+    recompute checksum and statistics of every cached full-size file in the manifest;
+    returns one line per problem (empty when all agree)."""
     problems = []
     manifest = read_manifest()
     for family, entry in sorted(manifest["envs"].items()):
@@ -745,6 +855,14 @@ def verify(progress: bool = True) -> list[str]:
             elif sha != policy["sha256"]:
                 problems.append(f"{family} {level} policy: {path} has sha256 {sha[:12]}…, "
                                 f"manifest says {policy['sha256'][:12]}…")
+        actions = entry.get("medium_replay", {}).get("actions")
+        if actions is not None:
+            path = ASSETS / actions["file"]
+            sha = _file_sha(path) if path.is_file() else None
+            if sha != actions["sha256"]:
+                problems.append(f"{family} medium-replay actions: {path} " + (
+                    "is missing" if sha is None else f"has sha256 {sha[:12]}…, manifest "
+                                                     f"says {actions['sha256'][:12]}…"))
     for dataset_id, expected in sorted(manifest["datasets"].items()):
         path = zoo_path(dataset_id)
         if not path.is_file():
