@@ -141,20 +141,27 @@ of the expert snapshot, on the v5 environment.
 
 
 def _two_runs(manifest: dict) -> str:
-    """Where the medium snapshot came from another SAC run than the current one's."""
-    families = [family for family, entry in manifest["envs"].items()
-                if zoo.medium_from_other_run(entry)]
+    """Where the medium and expert snapshots came from different SAC runs."""
+    families = [family for family, entry in manifest["envs"].items() if _two_policy_runs(entry)]
     if not families:
         return ""
     names = [ENVS[family].gym_id for family in families]
     names = " and ".join(filter(None, [", ".join(names[:-1]), names[-1]]))
     return f"""
-{names}: the medium snapshot (and so the medium file) comes from an earlier SAC run of the
-same recipe, seed and settings, trained with older code; the expert snapshot (where there is
-one) and the medium-replay file come from reruns, which differ from it (the manifest's
-`this_run`; `behavior_run` and `earlier_runs` record each run's sittings). Their medium-expert
-files therefore stitch the rollouts of two runs' policies, where D4RL's came from one run.
+{names}: the medium and expert snapshots come from two SAC runs of the same recipe, seed and
+settings that differ (trained with other code or on another CPU kind; the manifest's
+`this_run`, `behavior_run` and `earlier_runs` record them), so their medium-expert files
+stitch the rollouts of two runs' policies, where D4RL's came from one run. The medium-replay
+file is the buffer of the run in `behavior_run`.
 """
+
+
+def _two_policy_runs(entry: dict) -> bool:
+    """Whether the cached SAC run made only one of an env's medium and expert snapshots: not
+    the medium one, or not (yet) trained to the expert's step."""
+    expert = entry.get("policies", {}).get("expert")
+    trained = entry.get("behavior_run", {}).get("steps_trained", 0)
+    return expert is not None and (zoo.medium_from_other_run(entry) or expert["step"] > trained)
 
 
 def _medium_steps(manifest: dict) -> str:
