@@ -45,7 +45,7 @@ from spot.data.scores import D4RL_REF_SCORES, normalize
 from spot.envs import ENVS, env_info
 from spot.errors import DatasetError
 from spot.paths import REPRODUCTIONS
-from spot.runs import atomic_write_text, make_once
+from spot.runs import atomic_write_bytes, atomic_write_text, make_once
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 FULL_SIZE = 1_000_000
@@ -646,8 +646,8 @@ def _as_dataset_rows(buffer_rows: dict[str, np.ndarray]) -> dict[str, np.ndarray
 
 
 # medium-replay ships as the SAC run's actions: replayed through the run's own environment
-# feed, they rebuild its buffer on any machine, while the run itself repeats only on the CPU
-# kind it ran on (its gradient steps sum in the kernels' orders).
+# feed, they rebuild its buffer on any machine, while the run itself repeats only where
+# torch's kernels sum its gradient steps in the same order (AVX2 CPUs agreed, AVX-512 not).
 def action_log_path(family: str) -> Path:
     return ASSETS / "replays" / f"{family}-medium-replay-actions.npy.gz"
 
@@ -677,9 +677,7 @@ def write_action_log(family: str, actions: np.ndarray) -> dict:
         handle.write(raw.getvalue())
     path = action_log_path(family)
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_suffix(".tmp")
-    temporary.write_bytes(packed.getvalue())
-    os.replace(temporary, path)
+    atomic_write_bytes(path, packed.getvalue())
     return {"file": str(path.relative_to(ASSETS)), "sha256": _file_sha(path),
             "rows": int(len(actions))}
 
