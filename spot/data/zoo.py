@@ -845,22 +845,18 @@ def verify(progress: bool = True) -> list[str]:
     problems = []
     manifest = read_manifest()
     for family, entry in sorted(manifest["envs"].items()):
-        for level, policy in sorted(entry.get("policies", {}).items()):
-            path = ASSETS / policy["file"]
+        shipped = {f"{level} policy": policy
+                   for level, policy in sorted(entry.get("policies", {}).items())}
+        if "actions" in entry.get("medium_replay", {}):
+            shipped["medium-replay actions"] = entry["medium_replay"]["actions"]
+        for what, asset in shipped.items():
+            path = ASSETS / asset["file"]
             sha = _file_sha(path) if path.is_file() else None
             if sha is None:
-                problems.append(f"{family} {level} policy: {path} is missing")
-            elif sha != policy["sha256"]:
-                problems.append(f"{family} {level} policy: {path} has sha256 {sha[:12]}…, "
-                                f"manifest says {policy['sha256'][:12]}…")
-        actions = entry.get("medium_replay", {}).get("actions")
-        if actions is not None:
-            path = ASSETS / actions["file"]
-            sha = _file_sha(path) if path.is_file() else None
-            if sha != actions["sha256"]:
-                problems.append(f"{family} medium-replay actions: {path} " + (
-                    "is missing" if sha is None else f"has sha256 {sha[:12]}…, manifest "
-                                                     f"says {actions['sha256'][:12]}…"))
+                problems.append(f"{family} {what}: {path} is missing")
+            elif sha != asset["sha256"]:
+                problems.append(f"{family} {what}: {path} has sha256 {sha[:12]}…, "
+                                f"manifest says {asset['sha256'][:12]}…")
     for dataset_id, expected in sorted(manifest["datasets"].items()):
         path = zoo_path(dataset_id)
         if not path.is_file():
