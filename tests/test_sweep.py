@@ -257,7 +257,8 @@ def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
     out = tiny_spec.parent / "reports" / "tiny" / "smoke"
     markdown = (out / "report.md").read_text()
     for expected in ("Tiny grid", "`smoke`", "0, 1", "zoo (gymnasium v5, D4RL recipe)",
-                     "not run: no AntMaze data", "4 finished", "± ", "commit",
+                     "not run: no AntMaze data", "| 4 finished, 4 not run: no AntMaze data |",
+                     "± ", "commit",
                      "mean of its last 10 evaluations"):
         assert expected in markdown, expected
     assert "paper" not in markdown  # the tiny spec has no paper values to compare with

@@ -403,7 +403,12 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     late = late_table(spec, frame)
     figure = bar_figure(spec, summary, out / "figure.png") if spec.figure == "bars" else None
     curves = curve_figure(spec, frame, out / "curves.png")
-    counts = _distinct_runs(frame)["status"].value_counts().to_dict()
+    distinct = _distinct_runs(frame)
+    skipped = distinct["status"] == "skipped"
+    counts = [f"{n} {status}"
+              for status, n in sorted(distinct.loc[~skipped, "status"].value_counts().items())]
+    counts += [f"{n} {reason}"  # a cell that cannot run says why, not just "skipped"
+               for reason, n in sorted(distinct.loc[skipped, "reason"].value_counts().items())]
     problems = [f"{r.method} on {r.dataset}, seed {r.seed}: {r.status}"
                 + (f" ({r.reason})" if isinstance(r.reason, str) else "")
                 for r in frame.itertuples() if r.status not in ("finished", "skipped")]
@@ -426,7 +431,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "behavior_steps": _behavior_steps(frame),
         "data_sources": _joined(frame.get("data_source", [])) + f" (`{profile.data}`"
         + (f", {profile.size:,} rows" if profile.size else "") + ")",
-        "counts": ", ".join(f"{n} {status}" for status, n in sorted(counts.items())),
+        "counts": ", ".join(counts),
         "machines": _joined(frame.get("processor", [])),
         "commits": _joined(frame.get("commit", [])),
         "finished": f"{finished.min()} to {finished.max()}" if len(finished) else "none yet",
