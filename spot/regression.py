@@ -1,16 +1,21 @@
 """`spot check-regression`: rerun a small fixed-seed grid and compare scores with committed ones.
 
-The grid trains in a fresh temporary runs directory every time, so a finished run left over
-from older code can never make the check pass. It trains on one thread: the float sums of a
-multi-threaded matrix multiply depend on the thread count, and the scores should not depend on
-the machine's core count, only (within the band) on its CPU's arithmetic.
+The grid trains in a fresh temporary runs directory and makes its data and behaviour models in
+a fresh temporary data directory every time, so a finished run, a dataset or a fitted
+behaviour model left over from older code can never make the check pass (the cost: 10k rows
+from the shipped policy and a small behaviour model, seconds). It trains on one thread: the
+float sums of a multi-threaded matrix multiply depend on the thread count, and the scores
+should not depend on the machine's core count, only (within the band) on its CPU's
+arithmetic.
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import tempfile
+from unittest import mock
 
 from spot.errors import SpotError
 from spot.runs import atomic_write_text
@@ -27,20 +32,17 @@ def check_regression(name: str = "regression", profile: str = "smoke", executor:
         raise SpotError(f"{spec.path}: 'regression' needs tolerance and expected_file")
     expected_path = REPRODUCTIONS / settings["expected_file"]
     expected = json.loads(expected_path.read_text()) if expected_path.is_file() else {}
-    with tempfile.TemporaryDirectory(prefix="spot-regression-") as runs:
-        previous = os.environ.get("SPOT_RUNS_DIR")
-        os.environ["SPOT_RUNS_DIR"] = runs
-        try:
-            run_grid(expand(spec, spec.profile(profile)), executor=executor, jobs=jobs,
-                     threads=1)
-            frame = collect(spec, profile)
-        finally:
-            if previous is None:
-                del os.environ["SPOT_RUNS_DIR"]
-            else:
-                os.environ["SPOT_RUNS_DIR"] = previous
+    with (tempfile.TemporaryDirectory(prefix="spot-regression-") as fresh,
+          mock.patch.dict(os.environ, {"SPOT_RUNS_DIR": f"{fresh}/runs",
+                                       "SPOT_DATA_DIR": f"{fresh}/data"})):
+        run_grid(expand(spec, spec.profile(profile)), executor=executor, jobs=jobs, threads=1)
+        frame = collect(spec, profile)
     actual = {f"{r.method}/{r.dataset}/seed{r.seed}": r.score for r in frame.itertuples()}
     if update:
+        unscored = sorted(key for key, value in actual.items() if math.isnan(value))
+        if unscored:
+            raise SpotError(f"not writing {expected_path.name}: no score for "
+                            f"{', '.join(unscored)} (failed or diverged)")
         atomic_write_text(expected_path, json.dumps(
             {key: round(float(value), 4) for key, value in actual.items()}, indent=2,
             sort_keys=True) + "\n")

@@ -209,6 +209,9 @@ def load_spec(name: str) -> Spec:
     for key in ("name", "title", "methods", "datasets", "profiles"):
         if key not in raw:
             raise SpotError(f"{path}: missing key '{key}'")
+    _check_datasets(raw["datasets"], str(path))
+    if not raw["methods"]:
+        raise SpotError(f"{path}: methods is empty; a spec names at least one method")
     methods = []
     for i, method in enumerate(raw["methods"]):
         where = f"{path}: methods[{i}]"
@@ -226,7 +229,10 @@ def load_spec(name: str) -> Spec:
                 raise SpotError(f"{where}: per_dataset.{dataset} must be a mapping")
         if any(m.key == method["key"] for m in methods):
             raise SpotError(f"{where}: method key '{method['key']}' is used twice")
-        methods.append(Method(**{"label": method["key"]} | method))
+        method = Method(**{"label": method["key"]} | method)
+        if any(m.label == method.label for m in methods):  # a report's column per label
+            raise SpotError(f"{where}: label '{method.label}' is used twice")
+        methods.append(method)
     if raw.get("figure") is not None and raw["figure"] not in FIGURES:
         raise SpotError(f"{path}: unknown figure '{raw['figure']}'; allowed: "
                         f"{', '.join(FIGURES)}")
@@ -235,6 +241,8 @@ def load_spec(name: str) -> Spec:
         where = f"{path}: profiles.{name_}"
         if name_ not in PROFILES:
             raise SpotError(f"{path}: unknown profile '{name_}'; allowed: {', '.join(PROFILES)}")
+        if not isinstance(profile, dict):
+            raise SpotError(f"{where} must be a mapping, got {profile!r}")
         _check(profile, PROFILE_KEYS, where)
         for key in ("data", "steps", "seeds"):
             if key not in profile:
@@ -263,6 +271,22 @@ def load_spec(name: str) -> Spec:
     for profile in profiles.values():
         expand(spec, profile)  # resolving every config checks the methods' keys and values
     return spec
+
+
+def _check_datasets(datasets: list, where: str) -> None:
+    if not datasets:
+        raise SpotError(f"{where}: datasets is empty; a spec names at least one dataset")
+    for dataset in datasets:
+        if not isinstance(dataset, str):
+            raise SpotError(f"{where}: datasets names {dataset!r}, not a dataset row like "
+                            "'hopper-medium'")
+        try:
+            _row_parts(dataset)
+        except SpotError as error:
+            raise SpotError(f"{where}: {error}") from None
+    repeated = next((d for i, d in enumerate(datasets) if d in datasets[:i]), None)
+    if repeated is not None:
+        raise SpotError(f"{where}: datasets names '{repeated}' twice")
 
 
 def _check_profile_values(profile: dict, where: str) -> None:

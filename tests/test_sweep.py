@@ -91,6 +91,16 @@ def with_paper(file: str, paper: str) -> str:
     (FIRST, with_paper(TABLE8, "{method: BCQ}"),
      "more than one row with those values for halfcheetah-medium-v2"),
     ("label: TD3+BC}", "label: TD3+BC, paper: [spot]}", "key 'paper' must be a str or dict"),
+    ('label: "TD3+BC (alpha 10)"', "label: TD3+BC", r"label 'TD3\+BC' is used twice"),
+    ("[hopper-random, antmaze-umaze]", "[hopper-random, 5]", "datasets names 5, not a dataset"),
+    ("[hopper-random, antmaze-umaze]", "[hopper-random, ant-umaze]",
+     "dataset row 'ant-umaze' is not <env>-<level>"),
+    ("[hopper-random, antmaze-umaze]", "[hopper-random, hopper-random]",
+     "datasets names 'hopper-random' twice"),
+    ("[hopper-random, antmaze-umaze]", "[]", "datasets is empty"),
+    (TINY[TINY.index("methods:"):TINY.index("datasets:")], "methods: []\n",
+     "methods is empty"),
+    (TINY[TINY.index("  smoke:"):], "  smoke:\n", r"profiles.smoke must be a mapping, got None"),
 ])
 def test_bad_specs_are_refused_with_one_line(tmp_path, old, new, message):
     path = tmp_path / "bad.yaml"
@@ -537,3 +547,74 @@ def test_the_device_is_not_part_of_a_runs_identity(tiny_spec, capsys):
         assert main(["reproduce", str(tiny_spec), "--profile", "smoke", "--device",
                      "cuda"]) == 2
         assert "no CUDA GPU is available here" in capsys.readouterr().err
+
+
+def _fake_regression_grid(monkeypatch, tmp_path, scores: dict[str, float]) -> list[dict]:
+    """check_regression with its grid replaced by ``scores`` (key -> score) and its expected
+    file under ``tmp_path``; returns the environment each grid run saw."""
+    import pandas as pd
+
+    from spot import regression, report
+
+    seen = []
+
+    def run_grid(cells, **kwargs):
+        seen.append({k: os.environ.get(k) for k in ("SPOT_RUNS_DIR", "SPOT_DATA_DIR")})
+
+    def collect(spec, profile):
+        rows = [dict(zip(("method", "dataset", "seed"), key.split("/")), score=score)
+                for key, score in scores.items()]
+        return pd.DataFrame([r | {"seed": int(r["seed"].removeprefix("seed"))} for r in rows])
+
+    monkeypatch.setattr(regression, "run_grid", run_grid)
+    monkeypatch.setattr(report, "collect", collect)
+    monkeypatch.setattr(regression, "REPRODUCTIONS", tmp_path)
+    return seen
+
+
+def test_check_regression_fails_a_score_out_of_band_missing_or_unscored(
+        monkeypatch, tmp_path, capsys):
+    from spot.regression import check_regression
+
+    expected = {"spot/hopper-medium/seed0": 40.0, "td3_bc/hopper-medium/seed0": 30.0}
+    (tmp_path / "regression_expected.json").write_text(json.dumps(expected))
+    tolerance = load_spec("regression").regression["tolerance"]
+    seen = _fake_regression_grid(monkeypatch, tmp_path, {
+        "spot/hopper-medium/seed0": 40.0 + tolerance - 0.5,
+        "td3_bc/hopper-medium/seed0": 30.0 - tolerance + 0.5})
+    assert check_regression() == 0
+    # The grid trains and finds its data and behaviour models in fresh directories, never the
+    # user's cache, where a dataset or model from older code could make it pass.
+    assert seen[0]["SPOT_DATA_DIR"] != os.environ.get("SPOT_DATA_DIR")
+    assert Path(seen[0]["SPOT_DATA_DIR"]).parent == Path(seen[0]["SPOT_RUNS_DIR"]).parent
+    assert not Path(seen[0]["SPOT_DATA_DIR"]).parent.exists()  # removed afterwards
+    assert "passed (2/2 in band)" in capsys.readouterr().err
+
+    for scores, why in [
+            ({"spot/hopper-medium/seed0": 40.0 + tolerance + 0.5,
+              "td3_bc/hopper-medium/seed0": 30.0}, "OUT OF BAND"),
+            ({"spot/hopper-medium/seed0": float("nan"),
+              "td3_bc/hopper-medium/seed0": 30.0}, "OUT OF BAND"),
+            ({"spot/hopper-medium/seed0": 40.0}, "the grid no longer has this cell"),
+            ({"spot/hopper-medium/seed0": 40.0, "td3_bc/hopper-medium/seed0": 30.0,
+              "spot/hopper-medium/seed1": 40.0}, "no expected score")]:
+        _fake_regression_grid(monkeypatch, tmp_path, scores)
+        assert check_regression() == 1, why
+        captured = capsys.readouterr()
+        assert why in captured.out and "FAILED" in captured.err
+
+
+def test_check_regression_update_refuses_to_record_a_missing_score(monkeypatch, tmp_path):
+    from spot.regression import check_regression
+
+    path = tmp_path / "regression_expected.json"
+    _fake_regression_grid(monkeypatch, tmp_path, {"spot/hopper-medium/seed0": float("nan"),
+                                                  "td3_bc/hopper-medium/seed0": 31.23456})
+    with pytest.raises(SpotError, match="no score for spot/hopper-medium/seed0"):
+        check_regression(update=True)
+    assert not path.exists()
+    _fake_regression_grid(monkeypatch, tmp_path, {"spot/hopper-medium/seed0": 41.0,
+                                                  "td3_bc/hopper-medium/seed0": 31.23456})
+    assert check_regression(update=True) == 0
+    assert json.loads(path.read_text()) == {"spot/hopper-medium/seed0": 41.0,
+                                            "td3_bc/hopper-medium/seed0": 31.2346}
