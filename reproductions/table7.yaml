@@ -35,7 +35,7 @@ paper:
 figure: bars
 profiles:
   smoke:
-    description: every cell on tiny random-policy zoo data; checks the pipeline, not scores
+    description: every locomotion cell on tiny random-policy zoo data (no AntMaze data); checks the pipeline, not scores
     data: "zoo/{env}-random"
     size: 2000
     steps: 200

@@ -114,9 +114,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from spot.report import build_report
-    from spot.sweep import load_spec
+    from spot.sweep import expand, load_spec, runs_root
 
-    print(build_report(load_spec(args.name), args.profile, members=args.members) / "report.md")
+    spec = load_spec(args.name)
+    cells = expand(spec, spec.profile(args.profile), args.members)
+    if not any(cell.run_dir is not None and cell.run_dir.is_dir() for cell in cells):
+        # Rather than overwrite a report with an empty one (run from another directory, or
+        # with another --members than the grid trained with).
+        raise SpotError(f"no runs of {spec.name}'s {args.profile} profile under "
+                        f"{runs_root()}/ to report on; `spot reproduce {args.name} --profile "
+                        f"{args.profile}` trains them")
+    print(build_report(spec, args.profile, members=args.members) / "report.md")
     return 0
 
 

@@ -109,10 +109,14 @@ class Profile:
                                          for family in self.families])
 
     def late_span(self) -> str:
-        """The steps that a run's last 10 evaluations cover, for reports."""
+        """What a run's last 10 evaluations are, for reports: all of them in a run with 10 or
+        fewer (then the score is not a late one)."""
         def one(profile: Profile) -> str:
-            return f"{min(10 * profile.eval_interval, profile.steps):,} steps"
-        return "; ".join([one(self)] + [f"{family} rows {one(self.for_family(family))}"
+            evaluations = -(-profile.steps // profile.eval_interval)  # and one at the end
+            if evaluations <= 10:
+                return f"all {evaluations} of its evaluations (the whole run)"
+            return f"its last 10 evaluations (its last {10 * profile.eval_interval:,} steps)"
+        return "; ".join([one(self)] + [f"on {family} rows {one(self.for_family(family))}"
                                         for family in self.families])
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -269,15 +270,25 @@ def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
     for expected in ("Tiny grid", "`smoke`", "0, 1", "zoo (gymnasium v5, D4RL recipe)",
                      "not run: no AntMaze data", "| 4 finished, 4 not run: no AntMaze data |",
                      "± ", "commit",
-                     "mean of its last 10 evaluations"):
+                     "mean of all 2 of its evaluations (the whole run)"):
         assert expected in markdown, expected
     assert "paper" not in markdown  # the tiny spec has no paper values to compare with
+    # What produced it, from the runs themselves: not the template's own row labels.
+    for row in (r"\| commit \| [0-9a-f]{12}", r"\| machine \| [^|]*\d+ threads?, torch 2\.",
+                r"\| runs finished \| 20\d\d-\d\d-\d\dT[^|]* to 20\d\d-"):
+        assert re.search(row, markdown), row
     assert (out / "figure.png").stat().st_size > 1000
     assert (out / "curves.png").stat().st_size > 1000 and "(curves.png)" in markdown
     assert (out / "report.pdf").read_bytes().startswith(b"%PDF")
     # Reports are pure: rebuilding from the run directories gives the same Markdown.
     assert main(["report", str(tiny_spec), "--profile", "smoke"]) == 0
     assert (out / "report.md").read_text() == markdown
+
+
+def test_report_without_runs_is_refused_and_writes_nothing(tiny_spec, capsys):
+    assert main(["report", str(tiny_spec), "--profile", "smoke"]) == 2
+    assert "no runs of tiny's smoke profile under" in capsys.readouterr().err
+    assert not (tiny_spec.parent / "reports").exists()
 
 
 def test_failed_run_is_reported_and_the_grid_goes_on(tiny_spec, monkeypatch):
@@ -562,7 +573,7 @@ def _fake_regression_grid(monkeypatch, tmp_path, scores: dict[str, float]) -> li
         seen.append({k: os.environ.get(k) for k in ("SPOT_RUNS_DIR", "SPOT_DATA_DIR")})
 
     def collect(spec, profile):
-        rows = [dict(zip(("method", "dataset", "seed"), key.split("/")), score=score)
+        rows = [dict(zip(("method", "dataset", "seed"), key.split("/"), strict=True), score=score)
                 for key, score in scores.items()]
         return pd.DataFrame([r | {"seed": int(r["seed"].removeprefix("seed"))} for r in rows])
 
@@ -618,3 +629,27 @@ def test_check_regression_update_refuses_to_record_a_missing_score(monkeypatch, 
     assert check_regression(update=True) == 0
     assert json.loads(path.read_text()) == {"spot/hopper-medium/seed0": 41.0,
                                             "td3_bc/hopper-medium/seed0": 31.2346}
+
+
+def test_late_scores_say_when_they_are_the_whole_run():
+    spec = load_spec("table7")
+    assert spec.profile("quick").late_span() == "all 10 of its evaluations (the whole run)"
+    assert spec.profile("paper").late_span().startswith(
+        "its last 10 evaluations (its last 50,000 steps); on antmaze rows its last 10 "
+        "evaluations (its last 500,000 steps)")
+
+
+def test_a_profile_on_substituted_data_shows_the_paper_without_a_difference():
+    """Smoke trains every row on random data: a difference from the paper would mean nothing."""
+    import pandas as pd
+
+    from spot.report import summarize
+
+    spec = load_spec("table7")
+    frame = pd.DataFrame([{"dataset": "hopper-medium", "method": "spot", "seed": seed,
+                           "status": "finished", "score": 10.0 + seed} for seed in (0, 1)])
+    compared = summarize(spec, frame).set_index("method").loc["spot"]
+    assert compared["paper_mean"] == 86.0 and compared["difference"] == 10.5 - 86.0
+    assert compared["std"] == 0.5  # the population std
+    reference = summarize(spec, frame, compare=False).set_index("method").loc["spot"]
+    assert reference["paper_mean"] == 86.0 and pd.isna(reference["difference"])

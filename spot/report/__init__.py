@@ -63,7 +63,7 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
                         "last10": member["last10_score"] if member.get("last10_score")
                         is not None else np.nan,
                         "commit": _commits(result), "finished_at": result.get("finished_at"),
-                        "processor": _machine_line(result.get("machine", {}))}
+                        "processor": _machines(result)}
                 if member["diverged"]:
                     row["reason"] = f"diverged at step {member['diverged_at']:,}"
             elif (reason := run.failure()) is not None:
@@ -80,6 +80,14 @@ def _commits(result: dict) -> str | None:
     commits = [s["commit"] for s in result.get("segments", []) if s.get("commit")]
     commits = list(dict.fromkeys(commits + [result.get("commit")]))
     return " + ".join(c for c in commits if c) or None
+
+
+def _machines(result: dict) -> str:
+    """The machines a run trained on: each sitting's (a run resumed on another machine has
+    several), then the one that finished it."""
+    lines = [_machine_line(s) for s in result.get("segments", [])]
+    lines = list(dict.fromkeys(lines + [_machine_line(result.get("machine", {}))]))
+    return " + ".join(line for line in lines if line)
 
 
 def _zoo_entry(config: dict | None, zoo_stats: dict) -> dict:
@@ -193,15 +201,16 @@ def paper_scores(spec: Spec) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["dataset", "method", "paper_mean", "paper_std"])
 
 
-def summarize(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
-    """Mean, std and seed count per (dataset, method), merged with the paper's numbers."""
+def summarize(spec: Spec, frame: pd.DataFrame, compare: bool = True) -> pd.DataFrame:
+    """Mean, std and seed count per (dataset, method), merged with the paper's numbers, and
+    the difference from them where ``compare`` (the runs trained on each row's own data)."""
     finished = frame[frame["status"].isin(["finished", "diverged"])]
     stats = (finished.groupby(["dataset", "method"])["score"]
              .agg(mean="mean", std=lambda s: s.std(ddof=0), n="count").reset_index())
     cells = frame[["dataset", "method"]].drop_duplicates()
     merged = cells.merge(stats, how="left", on=["dataset", "method"])
     merged = merged.merge(paper_scores(spec), how="left", on=["dataset", "method"])
-    merged["difference"] = merged["mean"] - merged["paper_mean"]
+    merged["difference"] = merged["mean"] - merged["paper_mean"] if compare else np.nan
     return merged
 
 
@@ -396,7 +405,10 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     profile = spec.profile(profile_name)
     members = profile.members if members is None else members
     frame = collect(spec, profile_name, members)
-    summary = summarize(spec, frame)
+    # A profile whose data pattern has no {level} (smoke: random data for every row) trains
+    # no row on its own dataset: the paper's value is shown, a difference would mean nothing.
+    own_data = "{level}" in profile.data
+    summary = summarize(spec, frame, compare=own_data)
     out = out_root / spec.name / profile_name
     out.mkdir(parents=True, exist_ok=True)
     table = score_table(spec, frame, summary)
@@ -422,12 +434,16 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                  + (f"; trained {members} to a run on the member axis" if members > 1
                     else "") + ")",
         "cell_note": "Each cell: the reproduction's D4RL-normalised score at the last "
-                     "evaluation, mean ± std over seeds. A run whose mean Q estimate passed "
+                     "evaluation, mean ± std over seeds (the population std, ddof 0: for two "
+                     "seeds, half their gap). A run whose mean Q estimate passed "
                      "its divergence threshold is stopped there and marked diverged, not "
                      "scored: a cell's mean is over the seeds that did not diverge and says "
                      "how many did"
-                     + ("; below it the paper's value and the difference (reproduction − "
-                        "paper)." if spec.paper else "."),
+                     + (("; below it the paper's value and the difference (reproduction − "
+                         "paper)." if own_data else
+                         f"; below it the paper's value, for reference only: this profile "
+                         f"trains every row on `{profile.data}` data, not the row's own "
+                         f"dataset, so no difference is given.") if spec.paper else "."),
         "behavior_steps": _behavior_steps(frame),
         "data_sources": _joined(frame.get("data_source", [])) + f" (`{profile.data}`"
         + (f", {profile.size:,} rows" if profile.size else "") + ")",
@@ -441,9 +457,9 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                       if profile.data.startswith("zoo/") else ""),
         "table": table.to_markdown(), "figure": figure,
         "late_table": late.to_markdown() if len(late) else "",
-        "late_note": f"The same finished runs, each scored by the mean of its last 10 "
-                     f"evaluations (its last {profile.late_span()}), mean ± std over seeds: "
-                     f"less at the mercy of one evaluation than the table above.",
+        "late_note": f"The same finished runs, each scored by the mean of "
+                     f"{profile.late_span()}, mean ± std over seeds: less at the mercy of one "
+                     f"evaluation than the table above.",
         "figure_caption": f"{spec.title}: reproduction (bars, ± std over seeds)"
                           + (" and paper (black ticks)" if spec.paper else "")
                           + f", profile {profile.name}",
