@@ -121,9 +121,14 @@ def cmd_report(args: argparse.Namespace) -> int:
     if not any(cell.run_dir is not None and cell.run_dir.is_dir() for cell in cells):
         # Rather than overwrite a report with an empty one (run from another directory, or
         # with another --members than the grid trained with).
-        raise SpotError(f"no runs of {spec.name}'s {args.profile} profile under "
-                        f"{runs_root()}/ to report on; `spot reproduce {args.name} --profile "
-                        f"{args.profile}` trains them")
+        root = runs_root().resolve()
+        others = sum(1 for p in root.iterdir() if p.is_dir()) if root.is_dir() else 0
+        raise SpotError(
+            f"no runs of {spec.name}'s {args.profile} profile in {root} ("
+            + (f"its {others} run directories are other configs': seeds packed with another "
+               f"--members than this one, or older code" if others else "no run directories")
+            + f"); `spot reproduce {args.name} --profile {args.profile}` trains them, and "
+            "SPOT_RUNS_DIR names another runs directory")
     print(build_report(spec, args.profile, members=args.members) / "report.md")
     return 0
 

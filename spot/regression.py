@@ -42,7 +42,7 @@ def check_regression(name: str = "regression", profile: str = "smoke", executor:
         unscored = sorted(key for key, value in actual.items() if math.isnan(value))
         if unscored:
             raise SpotError(f"not writing {expected_path.name}: no score for "
-                            f"{', '.join(unscored)} (failed or diverged)")
+                            f"{', '.join(unscored)} (failed, diverged or not run)")
         atomic_write_text(expected_path, json.dumps(
             {key: round(float(value), 4) for key, value in actual.items()}, indent=2,
             sort_keys=True) + "\n")

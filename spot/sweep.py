@@ -100,6 +100,13 @@ class Profile:
         """Steps between evaluations as a run has them (at most its steps)."""
         return min(self.eval_every, self.steps)
 
+    def trains_rows_on_their_own_data(self) -> bool:
+        """Whether each row's runs train on that row's dataset: the data pattern names both
+        {env} and {level}. Smoke's ``zoo/{env}-random`` does not (every row on random data),
+        so its scores are not compared with the paper's."""
+        names = {name for _, name, _, _ in string.Formatter().parse(self.data) if name}
+        return {"env", "level"} <= names
+
     def schedule(self) -> str:
         """Steps and evaluation, for reports: '100,000 per run, evaluation every ...'."""
         def one(profile: Profile) -> str:
@@ -112,10 +119,14 @@ class Profile:
         """What a run's last 10 evaluations are, for reports: all of them in a run with 10 or
         fewer (then the score is not a late one)."""
         def one(profile: Profile) -> str:
-            evaluations = -(-profile.steps // profile.eval_interval)  # and one at the end
+            interval = profile.eval_interval
+            evaluations = -(-profile.steps // interval)  # every interval, and at the end
+            if evaluations == 1:
+                return "its only evaluation (the whole run)"
             if evaluations <= 10:
                 return f"all {evaluations} of its evaluations (the whole run)"
-            return f"its last 10 evaluations (its last {10 * profile.eval_interval:,} steps)"
+            span = profile.steps - (evaluations - 10) * interval  # from the 11th-last one
+            return f"its last 10 evaluations (its last {span:,} steps)"
         return "; ".join([one(self)] + [f"on {family} rows {one(self.for_family(family))}"
                                         for family in self.families])
 

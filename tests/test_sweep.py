@@ -268,7 +268,7 @@ def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
     out = tiny_spec.parent / "reports" / "tiny" / "smoke"
     markdown = (out / "report.md").read_text()
     for expected in ("Tiny grid", "`smoke`", "0, 1", "zoo (gymnasium v5, D4RL recipe)",
-                     "not run: no AntMaze data", "| 4 finished, 4 not run: no AntMaze data |",
+                     "not run: no AntMaze data", "| 4 finished; 4 not run: no AntMaze data |",
                      "± ", "commit",
                      "mean of all 2 of its evaluations (the whole run)"):
         assert expected in markdown, expected
@@ -287,7 +287,7 @@ def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
 
 def test_report_without_runs_is_refused_and_writes_nothing(tiny_spec, capsys):
     assert main(["report", str(tiny_spec), "--profile", "smoke"]) == 2
-    assert "no runs of tiny's smoke profile under" in capsys.readouterr().err
+    assert "no runs of tiny's smoke profile in " in capsys.readouterr().err
     assert not (tiny_spec.parent / "reports").exists()
 
 
@@ -538,6 +538,12 @@ def test_packed_seeds_train_as_one_run_and_are_reported_seed_by_seed(tiny_spec, 
     markdown = (build_report(spec, "smoke", members=2) / "report.md").read_text()
     assert "| seeds | 0, 1 (2; trained 2 to a run on the member axis) |" in markdown
     assert "Built by `spot report tiny --profile smoke --members 2`" in markdown
+    # Without the --members it trained with, `spot report` finds none of the grid's runs: it
+    # says so and leaves the report as it was.
+    capsys.readouterr()
+    assert main(["report", str(tiny_spec), "--profile", "smoke"]) == 2
+    assert "its 1 run directories are other configs'" in capsys.readouterr().err
+    assert (tiny_spec.parent / "reports" / "tiny" / "smoke" / "report.md").read_text() == markdown
 
 
 def test_packed_seeds_must_be_consecutive(tiny_spec):
@@ -632,11 +638,30 @@ def test_check_regression_update_refuses_to_record_a_missing_score(monkeypatch, 
 
 
 def test_late_scores_say_when_they_are_the_whole_run():
+    import dataclasses
+
     spec = load_spec("table7")
-    assert spec.profile("quick").late_span() == "all 10 of its evaluations (the whole run)"
-    assert spec.profile("paper").late_span().startswith(
+    quick = spec.profile("quick")
+    assert quick.late_span() == "all 10 of its evaluations (the whole run)"
+    assert spec.profile("paper").late_span() == (
         "its last 10 evaluations (its last 50,000 steps); on antmaze rows its last 10 "
         "evaluations (its last 500,000 steps)")
+    assert dataclasses.replace(quick, eval_every=60_000).late_span() == (
+        "its only evaluation (the whole run)")
+    # Evaluations at 4k, 8k, ..., 48k and at the end, 50k: the last 10 start after 12k.
+    assert dataclasses.replace(quick, eval_every=4_000).late_span() == (
+        "its last 10 evaluations (its last 38,000 steps)")
+
+
+def test_a_run_resumed_on_another_machine_names_both():
+    from spot.report import _machines
+
+    xeon = {"platform": "Linux", "processor": "Intel(R) Xeon(R)", "cpu_capability": "AVX512",
+            "threads": 1, "torch": "2.13.0+cpu"}
+    epyc = xeon | {"processor": "AMD EPYC", "cpu_capability": "AVX2"}
+    line = _machines({"segments": [xeon, epyc], "machine": epyc})
+    assert line.count(" + ") == 1 and "Xeon" in line.split(" + ")[0] and "EPYC" in line
+    assert _machines({"segments": [epyc], "machine": epyc}) == line.split(" + ")[1]
 
 
 def test_a_profile_on_substituted_data_shows_the_paper_without_a_difference():
@@ -653,3 +678,29 @@ def test_a_profile_on_substituted_data_shows_the_paper_without_a_difference():
     assert compared["std"] == 0.5  # the population std
     reference = summarize(spec, frame, compare=False).set_index("method").loc["spot"]
     assert reference["paper_mean"] == 86.0 and pd.isna(reference["difference"])
+
+
+def test_the_smoke_report_gives_no_difference_from_the_paper(tiny_spec, monkeypatch):
+
+    from spot import report
+
+    spec = load_spec("table7")
+    smoke, quick = spec.profile("smoke"), spec.profile("quick")
+    assert not smoke.trains_rows_on_their_own_data() and quick.trains_rows_on_their_own_data()
+    collect = report.collect
+
+    def scored(spec, profile_name, members=None):  # every locomotion cell finished at 10.0
+        frame = collect(spec, profile_name, members)
+        locomotion = frame["status"] != "skipped"
+        frame.loc[locomotion, ["status", "score"]] = ["finished", 10.0]
+        return frame
+
+    monkeypatch.setattr(report, "collect", scored)
+    for profile, compared in ((smoke, False), (quick, True)):
+        markdown = (report.build_report(spec, profile.name) / "report.md").read_text()
+        # SPOT on hopper-medium, beside the paper's
+        assert re.search(r"\| 10\.0[^|<]*<br>paper 86\.0", markdown)
+        assert ("Δ -76.0" in markdown) is compared
+        assert ("on the same rows" in markdown) is compared
+        assert ("no difference is given" in markdown) is not compared
+        assert ("differences from the paper mix" in markdown) is compared

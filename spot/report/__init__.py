@@ -1,8 +1,9 @@
 """Reports are pure: run directories + the paper's numbers -> Markdown, PNG and PDF.
 
 `build_report` never trains: it reads each cell's ``result.json`` (or ``failed.json``), puts the
-reproduction beside the paper value with the difference, and states the profile, seeds, steps,
-data source, machine, commit and dates the runs themselves recorded.
+reproduction beside the paper value (with the difference, where the profile trains each row on
+its own dataset), and states the profile, seeds, steps, data source, machine, commit and dates
+the runs themselves recorded.
 """
 from __future__ import annotations
 
@@ -260,8 +261,10 @@ def late_table(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
     return table.dropna(how="all").fillna("—")
 
 
-def score_table(spec: Spec, frame: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
-    """Datasets as rows, methods as columns, plus the data's own behaviour score."""
+def score_table(spec: Spec, frame: pd.DataFrame, summary: pd.DataFrame,
+                compare: bool = True) -> pd.DataFrame:
+    """Datasets as rows, methods as columns, plus the data's own behaviour score; a total per
+    method, beside the paper's on the same rows where ``compare``."""
     labels = {m.key: m.label for m in spec.methods}
     table = pd.DataFrame(index=spec.datasets, columns=[labels[m.key] for m in spec.methods])
     for _, row in summary.iterrows():
@@ -279,7 +282,7 @@ def score_table(spec: Spec, frame: pd.DataFrame, summary: pd.DataFrame) -> pd.Da
             totals[labels[method.key]] = (f"{done['mean'].sum():.1f} over {len(done)} "
                                           f"row{'' if len(done) == 1 else 's'}"
                                           + (f"<br>paper {paper:.1f} on the same rows"
-                                             if pd.notna(paper) else ""))
+                                             if pd.notna(paper) and compare else ""))
     if totals and len(spec.datasets) > 1:
         table.loc["total"] = {"data (behaviour)": ""} | totals
     table.index.name = "dataset"
@@ -407,11 +410,11 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     frame = collect(spec, profile_name, members)
     # A profile whose data pattern has no {level} (smoke: random data for every row) trains
     # no row on its own dataset: the paper's value is shown, a difference would mean nothing.
-    own_data = "{level}" in profile.data
+    own_data = profile.trains_rows_on_their_own_data()
     summary = summarize(spec, frame, compare=own_data)
     out = out_root / spec.name / profile_name
     out.mkdir(parents=True, exist_ok=True)
-    table = score_table(spec, frame, summary)
+    table = score_table(spec, frame, summary, compare=own_data)
     late = late_table(spec, frame)
     figure = bar_figure(spec, summary, out / "figure.png") if spec.figure == "bars" else None
     curves = curve_figure(spec, frame, out / "curves.png")
@@ -447,13 +450,13 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "behavior_steps": _behavior_steps(frame),
         "data_sources": _joined(frame.get("data_source", [])) + f" (`{profile.data}`"
         + (f", {profile.size:,} rows" if profile.size else "") + ")",
-        "counts": ", ".join(counts),
+        "counts": "; ".join(counts),
         "machines": _joined(frame.get("processor", [])),
         "commits": _joined(frame.get("commit", [])),
         "finished": f"{finished.min()} to {finished.max()}" if len(finished) else "none yet",
         "data_note": ("Zoo data is generated locally on gymnasium v5 with D4RL's recipe: it is "
                       "not D4RL" + (", so differences from the paper mix the method and the "
-                                    "data." if spec.paper else ".")
+                                    "data." if spec.paper and own_data else ".")
                       if profile.data.startswith("zoo/") else ""),
         "table": table.to_markdown(), "figure": figure,
         "late_table": late.to_markdown() if len(late) else "",
