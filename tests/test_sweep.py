@@ -542,7 +542,7 @@ def test_packed_seeds_train_as_one_run_and_are_reported_seed_by_seed(tiny_spec, 
     # says so and leaves the report as it was.
     capsys.readouterr()
     assert main(["report", str(tiny_spec), "--profile", "smoke"]) == 2
-    assert "its 1 run directories are other configs'" in capsys.readouterr().err
+    assert "its one run directory is another config's" in capsys.readouterr().err
     assert (tiny_spec.parent / "reports" / "tiny" / "smoke" / "report.md").read_text() == markdown
 
 
