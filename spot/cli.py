@@ -123,14 +123,15 @@ def cmd_report(args: argparse.Namespace) -> int:
         # with another --members than the grid trained with).
         root = runs_root().resolve()
         others = sum(1 for p in root.iterdir() if p.is_dir()) if root.is_dir() else 0
-        raise SpotError(
-            f"no runs of {spec.name}'s {args.profile} profile in {root} ("
-            + ((f"its {others} run directories are other configs'" if others > 1 else
-                "its one run directory is another config's")
-               + ": seeds packed with another --members than this one, or older code"
-               if others else "no run directories")
-            + f"); `spot reproduce {args.name} --profile {args.profile}` trains them, and "
-            "SPOT_RUNS_DIR names another runs directory")
+        if not others:
+            why = "no run directories"
+        else:
+            why = (f"its {others} run directories are other configs'" if others > 1
+                   else "its one run directory is another config's")
+            why += ": seeds packed with another --members than this one, or older code"
+        raise SpotError(f"no runs of {spec.name}'s {args.profile} profile in {root} ({why}); "
+                        f"`spot reproduce {args.name} --profile {args.profile}` trains them, "
+                        "and SPOT_RUNS_DIR names another runs directory")
     print(build_report(spec, args.profile, members=args.members) / "report.md")
     return 0
 
