@@ -320,6 +320,14 @@ class Trainer:
             state = torch.load(self.run.checkpoint_path, map_location=device, weights_only=False)
             if state["hash"] != digest:
                 raise SpotError(f"{self.run.checkpoint_path}: checkpoint of another config")
+            # The config names a file, not its content: one regenerated or replaced between
+            # two sittings would silently train the rest of the run on other data.
+            started_on = state.get("data_checksum")  # absent from older checkpoints
+            if started_on is not None and started_on != checksum:
+                raise SpotError(
+                    f"{dataset.path}: not the file {self.run.path} started on (checksum "
+                    f"{started_on[:12]}, now {str(checksum)[:12]}); restore that file, or "
+                    "delete the run directory to start over")
             agent.load_state_dict(state["agent"])
             if feed is not None:
                 feed.buffer.load_state_dict(state["buffer"])
@@ -400,7 +408,7 @@ class Trainer:
                 state = {"hash": digest, "step": step, "agent": agent.state_dict(),
                          "rows": rows, "normalizer": normalizer.state_dict(),
                          "diverged_at": diverged_at, "rng": _rng_state(),
-                         "elapsed_s": time.perf_counter() - started}
+                         "elapsed_s": time.perf_counter() - started, "data_checksum": checksum}
                 if feed is not None:
                     state |= {"buffer": feed.buffer.state_dict(), "feed": feed.state_dict()}
                 atomic_torch_save(self.run.checkpoint_path, state)

@@ -232,6 +232,27 @@ def test_a_damaged_array_no_view_reads_stops_a_run_before_it_trains(tmp_path, d4
     assert not (out / "checkpoint.pt").exists() and not (out / "metrics.csv").exists()
 
 
+def test_a_run_does_not_resume_on_a_file_changed_since_it_started(tmp_path, d4rl_rows,
+                                                                  capsys):
+    """The config names the file, the checkpoint its checksum: a file replaced between two
+    sittings stops the resume with one line instead of training the rest on other data."""
+    path = write_d4rl_file(tmp_path / "hopper_medium-v2.hdf5", d4rl_rows)
+    out = tmp_path / "run"
+    train = ["train", "--algo", "td3_bc", "--dataset", str(path), "--steps", "20",
+             "--eval-every", "10", "--log-every", "10", "--eval-episodes", "1", "--quiet",
+             "--out", str(out)]
+    assert main(train) == 0
+    (out / "result.json").unlink()  # as if killed after the last checkpoint
+    assert main(train) == 0  # the same file resumes
+    (out / "result.json").unlink()
+    rows = dict(d4rl_rows, rewards=d4rl_rows["rewards"] + 1)
+    write_d4rl_file(path, rows)
+    capsys.readouterr()
+    assert main(train) == 2
+    stderr = capsys.readouterr().err
+    assert f"{path}: not the file {out} started on (checksum " in stderr
+    assert "Traceback" not in stderr and not (out / "result.json").exists()
+
 def test_float_flags_are_accepted(tmp_path, d4rl_rows):
     """AntMaze relabelling wrote terminals as float 0/1; they must load like bools."""
     rows = dict(d4rl_rows, terminals=d4rl_rows["terminals"].astype(np.float32)[:, None])
