@@ -7,3 +7,7 @@ class SpotError(Exception):
 
 class DatasetError(SpotError):
     """A dataset file or id that cannot be used: missing, malformed or inconsistent."""
+
+
+class RunBusy(SpotError):
+    """A run directory another process is training (its ``train.lock`` is held)."""

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from spot.errors import SpotError
+from spot.errors import RunBusy, SpotError
 
 try:
     import fcntl
@@ -119,6 +119,11 @@ def run_hash(config: dict) -> str:
     return config_hash(config)
 
 
+# The run directories this process is training: `RunDir.training` is re-entrant within a
+# process (the zoo's behaviour run holds it around its Trainer) and exclusive across them.
+_TRAINING: set[Path] = set()
+
+
 class RunDir:
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -142,6 +147,25 @@ class RunDir:
         atomic_write_text(self.config_path,
                           json.dumps({"hash": digest, **config}, indent=2, sort_keys=True) + "\n")
         return digest
+
+    @contextmanager
+    def training(self) -> Iterator[None]:
+        """Hold this run's training guard (``train.lock``) for the block: two processes never
+        train one run at once, so engines started twice on one grid (two shells, or machines
+        sharing the runs directory) split its runs instead of racing on them. A process that
+        finds it held gets `RunBusy`; the OS frees it when its holder dies."""
+        key = self.path.resolve()
+        if key in _TRAINING:
+            yield
+            return
+        with exclusive_lock(self.path / "train.lock", wait=False) as held:
+            if not held:
+                raise RunBusy(f"{self.path} is being trained by another process")
+            _TRAINING.add(key)
+            try:
+                yield
+            finally:
+                _TRAINING.discard(key)
 
     def result(self) -> dict | None:
         if self.result_path.is_file():

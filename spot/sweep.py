@@ -31,7 +31,7 @@ from pathlib import Path
 
 import yaml
 
-from spot.errors import SpotError
+from spot.errors import RunBusy, SpotError
 from spot.paths import REPRODUCTIONS
 from spot.runs import RunDir, run_hash
 
@@ -536,6 +536,8 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
     RunDir(run_dir).failed_path.unlink(missing_ok=True)
     try:
         return Trainer(config, run_dir, progress=False).fit()
+    except RunBusy as error:  # another engine on this grid trains it: neither ours nor failed
+        return {"status": "elsewhere", "reason": str(error)}
     except Exception as error:  # noqa: BLE001 - any failure of one run must not stop the grid
         reason = f"{type(error).__name__}: {error}".splitlines()[0]
         RunDir(run_dir).record_failure(reason, traceback.format_exc())
@@ -620,7 +622,8 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     error by default) when a run starts or ends, and every ``heartbeat_s`` seconds while
     runs train. The ETA extrapolates the gradient steps trained so far in this
     invocation (behaviour-model fits and evaluations included in the time, not in the
-    steps)."""
+    steps). A run another process is training (a second engine on the same runs directory)
+    is skipped and counted as ``elsewhere``: neither done nor failed."""
     stream = stream or sys.stderr
     first_cells: dict[Path, Cell] = {}  # one cell per run: the first of its seeds
     for cell in cells:
@@ -629,30 +632,38 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     runs = list(first_cells.values())
     todo = [c for c in runs if c.status in ("pending", "interrupted", "failed")]
     total = len(runs)
-    counts = {"done": total - len(todo), "running": 0, "failed": 0}
+    counts = {"done": total - len(todo), "running": 0, "failed": 0, "elsewhere": 0}
     started = time.monotonic()
-    goal = sum(c.config["train"]["steps"] for c in todo)
     ended: set[int] = set()  # id() of the cells whose runs ended here
+    away: set[int] = set()  # id() of those another process was found training
+    at_start = {id(c): _steps_logged(c) for c in todo}
 
-    def steps_now() -> int:
-        return sum(c.config["train"]["steps"] if id(c) in ended else _steps_logged(c)
-                   for c in todo)
-
-    at_start = steps_now()
+    def eta() -> str:
+        """Over the runs this process trains: those found training elsewhere drop out."""
+        mine = [c for c in todo if id(c) not in away]
+        goal = sum(c.config["train"]["steps"] for c in mine)
+        now = sum(c.config["train"]["steps"] if id(c) in ended else _steps_logged(c)
+                  for c in mine)
+        return _eta(goal, sum(at_start[id(c)] for c in mine), now, time.monotonic() - started)
 
     lock = threading.Lock()  # the local executor's heartbeat prints from another thread
 
     def show(last: Cell | None = None, outcome: str = ""):
-        eta = _eta(goal, at_start, steps_now(), time.monotonic() - started)
         where = f" | {last.run_label}: {outcome}" if last else ""
+        elsewhere = f", {counts['elsewhere']} elsewhere" if counts["elsewhere"] else ""
         with lock:
             print(f"[grid] {counts['done']}/{total} done, {counts['running']} running, "
-                  f"{counts['failed']} failed, ETA {eta}{where}", file=stream, flush=True)
+                  f"{counts['failed']} failed{elsewhere}, ETA {eta()}{where}", file=stream,
+                  flush=True)
 
     def finish(cell: Cell, result: dict):
         ended.add(id(cell))
         counts["running"] -= 1
-        if result["status"] == "failed":
+        if result["status"] == "elsewhere":
+            away.add(id(cell))
+            counts["elsewhere"] += 1
+            show(cell, "skipped, another process is training it")
+        elif result["status"] == "failed":
             counts["failed"] += 1
             show(cell, f"failed ({result['reason']})")
         else:

@@ -239,11 +239,16 @@ class Trainer:
         self.checkpoint_every = checkpoint_every
 
     def fit(self) -> dict:
-        """Train to the end (or resume and finish); returns the contents of ``result.json``."""
+        """Train to the end (or resume and finish); returns the contents of ``result.json``.
+        One process at a time trains a run directory: in another, `RunBusy`."""
         digest = self.run.claim(self.config)
-        finished = self.run.result()
-        if finished is not None:
-            return finished
+        with self.run.training():
+            finished = self.run.result()
+            if finished is not None:
+                return finished
+            return self._train(digest)
+
+    def _train(self, digest: str) -> dict:
         t = self.train
         device = check_device(t.device)
         dataset = (data.load(t.dataset, view=t.view, size=t.dataset_size, progress=self.progress)

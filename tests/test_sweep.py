@@ -484,13 +484,39 @@ def test_process_executor_trains_the_grid_in_parallel_and_reports_as_it_goes(tin
     stream = io.StringIO()
     counts = sweep.run_grid(expand(spec, spec.profile("smoke")), executor="process", jobs=2,
                             stream=stream, threads=1, heartbeat_s=0.5)
-    assert counts == {"done": 4, "running": 0, "failed": 0}
+    assert counts == {"done": 4, "running": 0, "failed": 0, "elsewhere": 0}
     lines = stream.getvalue().splitlines()
     assert lines[0].startswith("[grid] 0/4 done")
     assert sum(": finished, score" in line for line in lines) == 4
     assert lines[-1].startswith("[grid] 4/4 done, 0 running") and "ETA 0 min" in lines[-1]
     assert any(" | " not in line for line in lines[1:])  # heartbeats between the events
 
+
+def test_a_run_another_engine_trains_is_skipped_not_failed(tiny_spec):
+    """Two engines on one runs directory split the grid: a run whose training guard another
+    process holds is left to it, neither failed nor counted done, and out of this one's ETA."""
+    import fcntl
+    import io
+
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cells = expand(spec, spec.profile("smoke"))[:2]
+    busy = cells[0].run_dir
+    busy.mkdir(parents=True)
+    stream = io.StringIO()
+    with open(busy / "train.lock", "a") as other:  # the other engine's worker holds it
+        fcntl.flock(other.fileno(), fcntl.LOCK_EX)
+        counts = sweep.run_grid(cells, stream=stream, threads=1)
+    assert counts == {"done": 1, "running": 0, "failed": 0, "elsewhere": 1}
+    assert cells[0].status == "pending" and not sweep.RunDir(busy).failed_path.exists()
+    assert cells[1].status == "finished"
+    lines = stream.getvalue().splitlines()
+    assert any(line.endswith(f"{cells[0].run_label}: skipped, another process is training it")
+               for line in lines)
+    assert lines[-1].startswith("[grid] 1/2 done, 0 running, 0 failed, 1 elsewhere, ETA 0 min")
+    # Once that process is gone (the OS drops its lock), the next engine trains the run.
+    assert sweep.run_grid(cells[:1], stream=io.StringIO(), threads=1)["done"] == 1
 
 def test_the_local_executor_reports_while_a_run_trains(tiny_spec):
     import io

@@ -65,6 +65,20 @@ def test_out_dir_of_another_config_is_refused(tmp_path):
         Trainer(config(steps=300), tmp_path / "run", progress=False).fit()
 
 
+def test_a_run_another_process_trains_is_refused(tmp_path):
+    import fcntl
+
+    from spot.errors import RunBusy
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / "train.lock", "a") as other:
+        fcntl.flock(other.fileno(), fcntl.LOCK_EX)
+        with pytest.raises(RunBusy, match=f"{run} is being trained by another process"):
+            Trainer(config(steps=200), run, progress=False).fit()
+    assert not (run / "checkpoint.pt").exists()
+    assert Trainer(config(steps=200), run, progress=False).fit()["status"] == "finished"
+
 def test_kill_minus_nine_then_resume_gives_the_uninterrupted_result(tmp_path):
     steps = ["--steps", "1500", "--eval-every", "500", "--log-every", "250"]
     command = [sys.executable, "-m", "spot.cli", "train", *ARGS, *steps]

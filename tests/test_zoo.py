@@ -14,6 +14,7 @@ import torch
 
 import spot.data.zoo as zoo
 from spot import data
+from spot.errors import RunBusy
 from spot.sac import TanhGaussianActor
 
 
@@ -206,7 +207,7 @@ def test_a_behaviour_run_is_extended_not_restarted(behavior_run, monkeypatch):
         zoo.train_behavior("hopper", steps=70_000, progress=False)
     with open(behavior_run / "train.lock", "a") as other:  # another process training it
         fcntl.flock(other.fileno(), fcntl.LOCK_EX)
-        with pytest.raises(zoo.DatasetError, match="another process"):
+        with pytest.raises(RunBusy, match="being trained by another process"):
             zoo.train_behavior("hopper", progress=False)
 
 

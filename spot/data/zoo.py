@@ -170,14 +170,12 @@ def train_behavior(family: str, steps: int | None = None, progress: bool = True)
     the extended run is the run that would have been trained to ``steps`` at once. One
     process at a time trains a run; a second is refused.
     """
-    from spot.runs import RunDir, exclusive_lock
+    from spot.runs import RunDir
     from spot.train import Trainer
 
     env_info(family)
     run = RunDir(behavior_run_dir(family))
-    with exclusive_lock(run.path / "train.lock", wait=False) as held:
-        if not held:
-            raise DatasetError(f"{run.path} is being trained by another process already")
+    with run.training():  # around the extension too: it rewrites the run's config
         recorded = _recorded_steps(family)
         config = behavior_run_config(family, steps or recorded)
         if recorded is not None and config["train"]["steps"] != recorded:
