@@ -7,6 +7,7 @@ checkpoint resumes from it.
 from __future__ import annotations
 
 import datetime
+import errno
 import hashlib
 import json
 import os
@@ -68,6 +69,11 @@ def exclusive_lock(path: Path, wait: bool = True) -> Iterator[bool]:
             fcntl.flock(handle.fileno(), fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
             yield False
+            return
+        except OSError as error:  # a filesystem without locks (some network mounts)
+            if error.errno not in (errno.ENOLCK, errno.EOPNOTSUPP):
+                raise
+            yield True  # unguarded, as on a platform without advisory locks
             return
         try:
             yield True
@@ -152,15 +158,17 @@ class RunDir:
     def training(self) -> Iterator[None]:
         """Hold this run's training guard (``train.lock``) for the block: two processes never
         train one run at once, so engines started twice on one grid (two shells, or machines
-        sharing the runs directory) split its runs instead of racing on them. A process that
-        finds it held gets `RunBusy`; the OS frees it when its holder dies."""
+        sharing the runs directory over a filesystem with working locks) split its runs
+        instead of racing on them. A process that finds it held gets `RunBusy`; the OS frees
+        it when its holder dies. Unguarded where there are no advisory locks."""
         key = self.path.resolve()
         if key in _TRAINING:
             yield
             return
         with exclusive_lock(self.path / "train.lock", wait=False) as held:
             if not held:
-                raise RunBusy(f"{self.path} is being trained by another process")
+                raise RunBusy(f"{self.path} is being trained by another process; wait for "
+                              "it to finish, or train into another --out")
             _TRAINING.add(key)
             try:
                 yield

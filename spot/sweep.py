@@ -532,16 +532,23 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
 
     if threads:
         torch.set_num_threads(threads)
-    # An earlier attempt's failure stays on record until this attempt starts.
-    RunDir(run_dir).failed_path.unlink(missing_ok=True)
+    run = RunDir(run_dir)
     try:
-        return Trainer(config, run_dir, progress=False).fit()
+        # Under the run's guard (which fit takes again), so that the failure record is
+        # this attempt's: another engine's cannot land beside it.
+        with run.training():
+            if (result := run.result()) is not None:  # another engine finished it meanwhile
+                return result | {"trained_here": False}
+            # An earlier attempt's failure stays on record until this attempt starts.
+            run.failed_path.unlink(missing_ok=True)
+            try:
+                return Trainer(config, run_dir, progress=False).fit()
+            except Exception as error:  # noqa: BLE001 - one run's failure must not stop the grid
+                reason = f"{type(error).__name__}: {error}".splitlines()[0]
+                run.record_failure(reason, traceback.format_exc())
+                return {"status": "failed", "reason": reason}
     except RunBusy as error:  # another engine on this grid trains it: neither ours nor failed
         return {"status": "elsewhere", "reason": str(error)}
-    except Exception as error:  # noqa: BLE001 - any failure of one run must not stop the grid
-        reason = f"{type(error).__name__}: {error}".splitlines()[0]
-        RunDir(run_dir).record_failure(reason, traceback.format_exc())
-        return {"status": "failed", "reason": reason}
 
 
 def _steps_logged(cell: Cell) -> int:
@@ -556,16 +563,16 @@ def _steps_logged(cell: Cell) -> int:
         return 0
 
 
-def _eta(goal: int, at_start: int, now: int, elapsed_s: float) -> str:
-    """Time left at the rate of the steps trained since the start, or '?' before any."""
-    if now <= at_start or elapsed_s <= 0:
+def _eta(left: int, trained: int, elapsed_s: float) -> str:
+    """Time for ``left`` steps at the rate of the ``trained`` ones, or '?' before any."""
+    if trained <= 0 or elapsed_s <= 0:
         return "?"
-    minutes = (goal - now) / ((now - at_start) / elapsed_s) / 60
+    minutes = left / (trained / elapsed_s) / 60
     return f"{minutes:.0f} min" if minutes < 120 else f"{minutes / 60:.1f} h"
 
 
 def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: float,
-              counts: dict, show, finish) -> list[Cell]:
+              start, show, finish) -> list[Cell]:
     """Train ``queue`` in ``pool``, at most ``jobs`` runs submitted at a time (so every
     submitted run is a running one). A worker process that dies (out of memory, killed)
     breaks the pool: the runs it was training are recorded as failed, the rest of the queue
@@ -581,8 +588,7 @@ def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: flo
                 broken = True
                 break
             running[future] = cell = queue.pop(0)
-            counts["running"] += 1
-            show(cell, "started")
+            start(cell)
         done, _ = wait(running, timeout=0 if broken else heartbeat_s,
                        return_when=FIRST_COMPLETED)
         if not done and not broken:
@@ -634,17 +640,23 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     total = len(runs)
     counts = {"done": total - len(todo), "running": 0, "failed": 0, "elsewhere": 0}
     started = time.monotonic()
-    ended: set[int] = set()  # id() of the cells whose runs ended here
-    away: set[int] = set()  # id() of those another process was found training
+    begun: set[int] = set()  # id() of the cells whose runs this process started
+    ended: set[int] = set()  # ... and those of them that ended
+    away: set[int] = set()  # ... found training or finished by another process
     at_start = {id(c): _steps_logged(c) for c in todo}
 
     def eta() -> str:
-        """Over the runs this process trains: those found training elsewhere drop out."""
-        mine = [c for c in todo if id(c) not in away]
-        goal = sum(c.config["train"]["steps"] for c in mine)
-        now = sum(c.config["train"]["steps"] if id(c) in ended else _steps_logged(c)
-                  for c in mine)
-        return _eta(goal, sum(at_start[id(c)] for c in mine), now, time.monotonic() - started)
+        """The steps left over the rate of those this process trained: a run that another
+        process trains or finished drops out of both."""
+        left = trained = 0
+        for c in todo:
+            if id(c) in away:
+                continue
+            steps = c.config["train"]["steps"]
+            now = steps if id(c) in ended else _steps_logged(c)
+            left += steps - now
+            trained += now - at_start[id(c)] if id(c) in begun else 0
+        return _eta(left, trained, time.monotonic() - started)
 
     lock = threading.Lock()  # the local executor's heartbeat prints from another thread
 
@@ -656,11 +668,17 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
                   f"{counts['failed']} failed{elsewhere}, ETA {eta()}{where}", file=stream,
                   flush=True)
 
+    def start(cell: Cell):
+        begun.add(id(cell))
+        counts["running"] += 1
+        show(cell, "started")
+
     def finish(cell: Cell, result: dict):
         ended.add(id(cell))
         counts["running"] -= 1
-        if result["status"] == "elsewhere":
+        if result["status"] == "elsewhere" or not result.get("trained_here", True):
             away.add(id(cell))
+        if result["status"] == "elsewhere":
             counts["elsewhere"] += 1
             show(cell, "skipped, another process is training it")
         elif result["status"] == "failed":
@@ -679,8 +697,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         beat.start()
         try:
             for cell in todo:
-                counts["running"] += 1
-                show(cell, "started")
+                start(cell)
                 finish(cell, _train_cell(cell.config, str(cell.run_dir), threads))
         finally:
             quiet.set()
@@ -690,7 +707,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         queue = list(todo)
         while queue:  # one pool, or a new one after a worker process died
             with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-                queue = _run_pool(pool, queue, jobs, threads, heartbeat_s, counts, show,
+                queue = _run_pool(pool, queue, jobs, threads, heartbeat_s, start, show,
                                   finish)
     else:
         raise SpotError(f"unknown executor {executor!r}; choose local or process")

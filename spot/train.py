@@ -242,9 +242,13 @@ class Trainer:
         """Train to the end (or resume and finish); returns the contents of ``result.json``.
         One process at a time trains a run directory: in another, `RunBusy`."""
         digest = self.run.claim(self.config)
+        # Asked before the guard too: a finished run is read, also where it cannot be written
+        # (a read-only checkout), and asked again under it, in case another process just
+        # finished it.
+        if (finished := self.run.result()) is not None:
+            return finished
         with self.run.training():
-            finished = self.run.result()
-            if finished is not None:
+            if (finished := self.run.result()) is not None:
                 return finished
             return self._train(digest)
 
@@ -266,6 +270,7 @@ class Trainer:
         # Before training: it reads every array of the file, so a damaged one that no view
         # uses stops the run here, not after its last step.
         checksum = data.data_checksum(dataset) if dataset else None
+        state = self._checkpoint(digest, dataset, checksum, device)  # None: a fresh start
         # Seeded after loading: generating a zoo dataset on first use draws from the global
         # generators (the snapshot policy's construction), and a cached load does not.
         _seed_everything(t.seed)
@@ -286,8 +291,7 @@ class Trainer:
                                 weights_only=False)
             agent.load_state_dict(source["agent"])
             normalizer = StateNormalizer.from_state_dict(source["normalizer"])
-        elif hasattr(agent, "pretrain") and (self.pretrain_only
-                                             or not self.run.checkpoint_path.is_file()):
+        elif hasattr(agent, "pretrain") and (self.pretrain_only or state is None):
             # A resumed run's checkpoint holds its behaviour model: no refit, cache or not.
             agent.pretrain(dataset, normalizer, t.member_seeds, self.progress)
         if self.pretrain_only:
@@ -321,18 +325,7 @@ class Trainer:
 
         step, rows, elapsed = 0, [], 0.0
         diverged_at = [None] * t.members
-        if self.run.checkpoint_path.is_file():
-            state = torch.load(self.run.checkpoint_path, map_location=device, weights_only=False)
-            if state["hash"] != digest:
-                raise SpotError(f"{self.run.checkpoint_path}: checkpoint of another config")
-            # The config names a file, not its content: one regenerated or replaced between
-            # two sittings would silently train the rest of the run on other data.
-            started_on = state.get("data_checksum")  # absent from older checkpoints
-            if started_on is not None and started_on != checksum:
-                raise SpotError(
-                    f"{dataset.path}: not the file {self.run.path} started on (checksum "
-                    f"{started_on[:12]}, now {str(checksum)[:12]}); restore that file, or "
-                    "delete the run directory to start over")
+        if state is not None:
             agent.load_state_dict(state["agent"])
             if feed is not None:
                 feed.buffer.load_state_dict(state["buffer"])
@@ -425,6 +418,24 @@ class Trainer:
                               time.perf_counter() - started)
         self.run.write_result(result)
         return result
+
+    def _checkpoint(self, digest: str, dataset: data.Dataset | None, checksum: str | None,
+                    device: torch.device) -> dict | None:
+        """The run's resume checkpoint, checked against its config and its data before
+        anything is built from it; None when the run starts afresh."""
+        if not self.run.checkpoint_path.is_file():
+            return None
+        state = torch.load(self.run.checkpoint_path, map_location=device, weights_only=False)
+        if state["hash"] != digest:
+            raise SpotError(f"{self.run.checkpoint_path}: checkpoint of another config")
+        # The config names a file, not its content: one regenerated or replaced between two
+        # sittings would silently train the rest of the run on other data.
+        started_on = state.get("data_checksum")  # absent from older checkpoints
+        if started_on is not None and started_on != checksum:
+            raise SpotError(f"{dataset.path}: not the file {self.run.path} started on "
+                            f"(checksum {started_on[:12]}, now {str(checksum)[:12]}); restore "
+                            "that file, or delete the run directory to start over")
+        return state
 
     @staticmethod
     def _evaluate(evaluator: Evaluator, policy, ref_scores, rows: list[dict], prefix: str):

@@ -253,6 +253,7 @@ def test_a_run_does_not_resume_on_a_file_changed_since_it_started(tmp_path, d4rl
     assert f"{path}: not the file {out} started on (checksum " in stderr
     assert "Traceback" not in stderr and not (out / "result.json").exists()
 
+
 def test_float_flags_are_accepted(tmp_path, d4rl_rows):
     """AntMaze relabelling wrote terminals as float 0/1; they must load like bools."""
     rows = dict(d4rl_rows, terminals=d4rl_rows["terminals"].astype(np.float32)[:, None])

@@ -464,9 +464,9 @@ def test_rows_without_finished_runs_show_the_zoo_datasets_behaviour_level(tiny_s
 def test_grid_eta_extrapolates_the_steps_trained_since_the_start(tiny_spec):
     from spot.sweep import _eta, _steps_logged
 
-    assert _eta(goal=1000, at_start=100, now=100, elapsed_s=30) == "?"
-    assert _eta(goal=1000, at_start=100, now=300, elapsed_s=60) == "4 min"  # 700 at 200/min
-    assert _eta(goal=10_000_000, at_start=0, now=1000, elapsed_s=60) == "166.7 h"
+    assert _eta(left=900, trained=0, elapsed_s=30) == "?"
+    assert _eta(left=700, trained=200, elapsed_s=60) == "4 min"  # 700 at 200/min
+    assert _eta(left=10_000_000, trained=1000, elapsed_s=60) == "166.7 h"
     spec = load_spec(str(tiny_spec))
     cell = expand(spec, spec.profile("smoke"))[0]
     assert _steps_logged(cell) == 0
@@ -495,8 +495,9 @@ def test_process_executor_trains_the_grid_in_parallel_and_reports_as_it_goes(tin
 def test_a_run_another_engine_trains_is_skipped_not_failed(tiny_spec):
     """Two engines on one runs directory split the grid: a run whose training guard another
     process holds is left to it, neither failed nor counted done, and out of this one's ETA."""
-    import fcntl
     import io
+
+    fcntl = pytest.importorskip("fcntl")
 
     from spot import sweep
 
@@ -517,6 +518,19 @@ def test_a_run_another_engine_trains_is_skipped_not_failed(tiny_spec):
     assert lines[-1].startswith("[grid] 1/2 done, 0 running, 0 failed, 1 elsewhere, ETA 0 min")
     # Once that process is gone (the OS drops its lock), the next engine trains the run.
     assert sweep.run_grid(cells[:1], stream=io.StringIO(), threads=1)["done"] == 1
+
+
+def test_a_run_another_engine_finished_meanwhile_is_done_and_not_trained_here(tiny_spec):
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cell = expand(spec, spec.profile("smoke"))[0]
+    fake_result(cell.run_dir, 42.0)  # finished after this engine listed it as to do
+    (cell.run_dir / "failed.json").write_text('{"reason": "an earlier attempt"}')
+    result = sweep._train_cell(cell.config, str(cell.run_dir), threads=1)
+    assert result["normalized_score"] == 42.0 and result["trained_here"] is False
+    assert (cell.run_dir / "failed.json").exists()  # not this attempt's to clear
+
 
 def test_the_local_executor_reports_while_a_run_trains(tiny_spec):
     import io

@@ -66,9 +66,9 @@ def test_out_dir_of_another_config_is_refused(tmp_path):
 
 
 def test_a_run_another_process_trains_is_refused(tmp_path):
-    import fcntl
-
     from spot.errors import RunBusy
+
+    fcntl = pytest.importorskip("fcntl")
 
     run = tmp_path / "run"
     run.mkdir()
@@ -78,6 +78,20 @@ def test_a_run_another_process_trains_is_refused(tmp_path):
             Trainer(config(steps=200), run, progress=False).fit()
     assert not (run / "checkpoint.pt").exists()
     assert Trainer(config(steps=200), run, progress=False).fit()["status"] == "finished"
+    # A finished run is read without the guard: nothing is written (a read-only checkout).
+    (run / "train.lock").unlink()
+    assert Trainer(config(steps=200), run, progress=False).fit()["status"] == "finished"
+    assert not (run / "train.lock").exists()
+
+
+def test_the_training_guard_is_reentrant_within_a_process(tmp_path):
+    """The zoo's behaviour run holds it around its Trainer: the Trainer takes it again."""
+    from spot.runs import RunDir
+
+    run = tmp_path / "run"
+    with RunDir(run).training():
+        assert Trainer(config(steps=200), run, progress=False).fit()["status"] == "finished"
+
 
 def test_kill_minus_nine_then_resume_gives_the_uninterrupted_result(tmp_path):
     steps = ["--steps", "1500", "--eval-every", "500", "--log-every", "250"]
