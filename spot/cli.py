@@ -109,6 +109,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     counts = run_grid(cells, executor=args.executor, jobs=args.jobs)
     out = build_report(spec, args.profile, members=args.members)
     print(f"report: {out / 'report.md'}")
+    if away := counts["elsewhere"]:
+        runs, them, they = ("1 run was", "it", "it finishes") if away == 1 else (
+            f"{away} runs were", "them", "they finish")
+        print(f"{runs} being trained by another process: the report shows {them} pending; "
+              f"`spot report` rebuilds it once {they}", file=sys.stderr)
     return 1 if counts["failed"] else 0
 
 

@@ -492,32 +492,34 @@ def test_process_executor_trains_the_grid_in_parallel_and_reports_as_it_goes(tin
     assert any(" | " not in line for line in lines[1:])  # heartbeats between the events
 
 
-def test_a_run_another_engine_trains_is_skipped_not_failed(tiny_spec):
+def test_a_run_another_engine_trains_is_skipped_not_failed(tiny_spec, capsys):
     """Two engines on one runs directory split the grid: a run whose training guard another
     process holds is left to it, neither failed nor counted done, and out of this one's ETA."""
-    import io
-
     fcntl = pytest.importorskip("fcntl")
 
     from spot import sweep
 
     spec = load_spec(str(tiny_spec))
     cells = expand(spec, spec.profile("smoke"))[:2]
+    assert [(c.method.key, c.seed) for c in cells] == [("td3_bc", 0), ("td3_bc", 1)]
     busy = cells[0].run_dir
     busy.mkdir(parents=True)
-    stream = io.StringIO()
+    reproduce = ["reproduce", str(tiny_spec), "--profile", "smoke", "--methods", "td3_bc"]
     with open(busy / "train.lock", "a") as other:  # the other engine's worker holds it
         fcntl.flock(other.fileno(), fcntl.LOCK_EX)
-        counts = sweep.run_grid(cells, stream=stream, threads=1)
-    assert counts == {"done": 1, "running": 0, "failed": 0, "elsewhere": 1}
+        assert main(reproduce) == 0
     assert cells[0].status == "pending" and not sweep.RunDir(busy).failed_path.exists()
     assert cells[1].status == "finished"
-    lines = stream.getvalue().splitlines()
+    lines = capsys.readouterr().err.splitlines()
     assert any(line.endswith(f"{cells[0].run_label}: skipped, another process is training it")
                for line in lines)
-    assert lines[-1].startswith("[grid] 1/2 done, 0 running, 0 failed, 1 elsewhere, ETA 0 min")
+    grid = [line for line in lines if line.startswith("[grid]")]
+    assert grid[-1].startswith("[grid] 1/2 done, 0 running, 0 failed, 1 elsewhere, ETA 0 min")
+    assert lines[-1] == ("1 run was being trained by another process: the report shows it "
+                         "pending; `spot report` rebuilds it once it finishes")
     # Once that process is gone (the OS drops its lock), the next engine trains the run.
-    assert sweep.run_grid(cells[:1], stream=io.StringIO(), threads=1)["done"] == 1
+    assert main(reproduce) == 0
+    assert "[grid] 2/2 done" in capsys.readouterr().err and cells[0].status == "finished"
 
 
 def test_a_run_another_engine_finished_meanwhile_is_done_and_not_trained_here(tiny_spec):
