@@ -642,19 +642,21 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     started = time.monotonic()
     begun: set[int] = set()  # id() of the cells whose runs this process started
     ended: set[int] = set()  # ... and those of them that ended
+    failed: set[int] = set()  # ... that failed
     away: set[int] = set()  # ... found training or finished by another process
     at_start = {id(c): _steps_logged(c) for c in todo}
 
     def eta() -> str:
         """The steps left over the rate of those this process trained: a run that another
-        process trains or finished drops out of both."""
+        process trains or finished drops out of both, and one that failed leaves nothing
+        to do here and counts the steps it logged."""
         left = trained = 0
         for c in todo:
             if id(c) in away:
                 continue
             steps = c.config["train"]["steps"]
-            now = steps if id(c) in ended else _steps_logged(c)
-            left += steps - now
+            now = steps if id(c) in ended - failed else _steps_logged(c)
+            left += 0 if id(c) in ended else steps - now
             trained += now - at_start[id(c)] if id(c) in begun else 0
         return _eta(left, trained, time.monotonic() - started)
 
@@ -682,6 +684,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
             counts["elsewhere"] += 1
             show(cell, "skipped, another process is training it")
         elif result["status"] == "failed":
+            failed.add(id(cell))
             counts["failed"] += 1
             show(cell, f"failed ({result['reason']})")
         else:

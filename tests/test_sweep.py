@@ -307,7 +307,7 @@ def test_failed_run_is_reported_and_the_grid_goes_on(tiny_spec, monkeypatch):
 
     monkeypatch.setattr(sweep, "_train_cell", flaky)
     counts = sweep.run_grid(cells)
-    assert counts == {"done": 3, "running": 0, "failed": 1}
+    assert counts == {"done": 3, "running": 0, "failed": 1, "elsewhere": 0}
     from spot.report import build_report
 
     markdown = (build_report(spec, "smoke") / "report.md").read_text()
@@ -339,7 +339,7 @@ def test_a_dead_worker_fails_its_runs_and_the_grid_goes_on(tiny_spec, monkeypatc
     monkeypatch.setattr(sweep, "_train_cell", _die_or_wait)
     counts = sweep.run_grid(cells, executor="process", jobs=2, heartbeat_s=60)
     # The pool of the first two runs broke with the first; the next pool trained the rest.
-    assert counts == {"done": 2, "running": 0, "failed": 2}
+    assert counts == {"done": 2, "running": 0, "failed": 2, "elsewhere": 0}
     failed = [c for c in cells if c.status == "failed"]
     assert [(c.method.key, c.seed) for c in failed] == [("td3_bc", 0), ("td3_bc", 1)]
     assert "a worker process died" in sweep.RunDir(failed[0].run_dir).failure()
