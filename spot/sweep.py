@@ -655,7 +655,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
             if id(c) in away:
                 continue
             steps = c.config["train"]["steps"]
-            now = steps if id(c) in ended - failed else _steps_logged(c)
+            now = steps if id(c) in ended and id(c) not in failed else _steps_logged(c)
             left += 0 if id(c) in ended else steps - now
             trained += now - at_start[id(c)] if id(c) in begun else 0
         return _eta(left, trained, time.monotonic() - started)
