@@ -20,6 +20,7 @@ import os
 import re
 import string
 import sys
+import tempfile
 import threading
 import time
 import traceback
@@ -606,6 +607,32 @@ def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: flo
     return queue
 
 
+def _check_in(directory: str, workers: int) -> int:
+    """A new worker's first task: leave its pid in ``directory`` and wait (a minute at most)
+    until ``workers`` have, so that each of ``workers`` such tasks holds its own process."""
+    Path(directory, str(os.getpid())).touch()
+    deadline = time.monotonic() + 60
+    while len(os.listdir(directory)) < workers and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return os.getpid()
+
+
+def _start_workers(pool, workers: int) -> set[int]:
+    """Start the pool's worker processes before its first run. The pool watches for a dead
+    worker among the processes it knew when it last woke up, and CPython's pool (3.11) wakes
+    for a submission before it starts the process the submission needs: a worker started on
+    demand could die unnoticed until another run ended, its slot idle meanwhile. Once every
+    check-in has answered, the pool has woken with all its workers started. Returns their
+    pids."""
+    with tempfile.TemporaryDirectory(prefix="spot-workers-") as directory:
+        try:
+            futures = [pool.submit(_check_in, directory, workers) for _ in range(workers)]
+            return {future.result() for future in futures}
+        except BrokenProcessPool as error:
+            raise SpotError(f"the process executor could not start {workers} worker "
+                            f"processes ({error}); try --executor local") from error
+
+
 def _heartbeat(stop: threading.Event, every_s: float, show) -> None:
     """A progress line every ``every_s`` seconds until ``stop`` is set (a run in this process
     takes tens of minutes between its start and end lines)."""
@@ -710,6 +737,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         queue = list(todo)
         while queue:  # one pool, or a new one after a worker process died
             with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+                _start_workers(pool, min(jobs, len(queue)))
                 queue = _run_pool(pool, queue, jobs, threads, heartbeat_s, start, show,
                                   finish)
     else:

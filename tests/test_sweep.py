@@ -8,6 +8,8 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import pytest
@@ -316,11 +318,12 @@ def test_failed_run_is_reported_and_the_grid_goes_on(tiny_spec, monkeypatch):
 
 
 def _die_or_wait(config, run_dir, threads):
-    """A stand-in for training in a worker process: the first run's worker dies; the other
-    runs wait until it has died (a worker process can start late), then take a moment and
-    finish, so the pool is known to break while the first two runs train."""
+    """A stand-in for training in a worker process: the second run's worker dies (the one a
+    pool would start on demand, unwatched for a while); the other runs wait until it has died
+    (a worker process can start late), then take a moment and finish, so the pool is known
+    to break while the first two runs train."""
     died = Path(run_dir).parent / "worker-died"
-    if config["agent"]["alpha"] == 2.5 and config["train"]["seed"] == 0:
+    if config["agent"]["alpha"] == 2.5 and config["train"]["seed"] == 1:
         died.parent.mkdir(parents=True, exist_ok=True)
         died.touch()
         os._exit(1)
@@ -343,6 +346,13 @@ def test_a_dead_worker_fails_its_runs_and_the_grid_goes_on(tiny_spec, monkeypatc
     failed = [c for c in cells if c.status == "failed"]
     assert [(c.method.key, c.seed) for c in failed] == [("td3_bc", 0), ("td3_bc", 1)]
     assert "a worker process died" in sweep.RunDir(failed[0].run_dir).failure()
+
+
+def test_the_process_executor_starts_every_worker_before_the_first_run():
+    from spot import sweep
+
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
+        assert len(sweep._start_workers(pool, 2)) == 2
 
 
 def test_killing_the_engine_loses_nothing_and_recomputes_nothing(tiny_spec):
