@@ -490,6 +490,12 @@ def main(argv: list[str] | None = None) -> int:
     except SpotError as error:
         print(f"spot: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:
+        if error.filename is None:  # not about a file: a defect, shown in full
+            raise
+        # The machine refused a file (permissions, a full disk): one line, what and why.
+        print(f"spot: error: {error.filename}: {error.strerror}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("spot: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -72,6 +73,11 @@ def test_an_unflagged_episode_end_ends_the_episode_but_not_in_qlearning(tmp_path
     assert main(["datasets", "info", str(path), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["unflagged_ends"] == 1 and info["episodes"] == 3
+    # Training on the qlearning view says so, and what keeps the episodes apart.
+    assert main(["train", "--algo", "td3_bc", "--dataset", str(path), "--steps", "10",
+                 "--eval-every", "10", "--eval-episodes", "1", "--quiet", "--out",
+                 str(tmp_path / "run")]) == 0
+    assert "1 row ends an episode without a terminal or timeout" in capsys.readouterr().err
 
 
 def test_qlearning_view_without_timeouts_uses_d4rl_step_counter(tmp_path):
@@ -465,6 +471,40 @@ def test_malformed_minari_is_rejected_with_one_line(tmp_path, capsys, case):
     assert main(["datasets", "info", str(directory)]) == 2
     stderr = capsys.readouterr().err
     assert stderr.count("\n") == 1 and message in stderr
+
+
+MINARI_BAD_METADATA = {
+    "ref score a string": ({"ref_min_score": "n/a", "ref_max_score": 3000.0},
+                           "metadata ref_min_score is 'n/a', expected a finite number"),
+    "ref score a list": ({"ref_min_score": 0.0, "ref_max_score": [3000.0]},
+                         "metadata ref_max_score is [3000.0], expected a finite number"),
+    "equal ref scores": ({"ref_min_score": 5.0, "ref_max_score": 5.0},
+                         "ref_min_score and ref_max_score are both 5.0"),
+    "env id a number": ({"env_spec": json.dumps({"id": 7, "max_episode_steps": 1000})},
+                        "its metadata names the env 7, expected a string id"),
+}
+
+
+@pytest.mark.parametrize("case", list(MINARI_BAD_METADATA))
+def test_malformed_minari_metadata_is_rejected_with_one_line(tmp_path, capsys, case):
+    metadata, message = MINARI_BAD_METADATA[case]
+    rng = np.random.default_rng(5)
+    directory = write_real_minari(tmp_path / "bad-v0", [minari_episode(10, True, rng)],
+                                  **metadata)
+    assert main(["datasets", "info", str(directory)]) == 2
+    stderr = capsys.readouterr().err
+    assert stderr.count("\n") == 1 and message in stderr
+
+
+def test_a_file_the_machine_refuses_is_one_line(tmp_path, monkeypatch, capsys):
+    def refuse(self):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "is_dir", refuse)
+    assert main(["datasets", "info", str(tmp_path / "shared" / "hopper-medium-v2.hdf5")]) == 2
+    stderr = capsys.readouterr().err
+    assert stderr == f"spot: error: {tmp_path / 'shared' / 'hopper-medium-v2.hdf5'}: " \
+                     "Permission denied\n"
 
 
 def test_minari_missing_or_incomplete_data(tmp_path, monkeypatch, capsys):

@@ -13,6 +13,8 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
+
 from spot.data.d4rl import (
     D4RL_FILES,
     OLD_LAYOUT,
@@ -150,6 +152,8 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
         raise DatasetError(f"unknown dataset view {view!r}; choose one of: {', '.join(VIEWS)}")
     rows, metadata, name, path, kind = _read(source, size, progress)
     env_id = metadata.get("env_id") or env_id_of(metadata)
+    if env_id is not None and not isinstance(env_id, str):
+        raise DatasetError(f"{path}: its metadata names the env {env_id!r}, expected a string id")
     family = family_of(env_id) if env_id else family_of(name)
     info = ENVS.get(family)
     action_bound = info.max_action if info else action_bound_of(metadata)
@@ -168,6 +172,7 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
                             else (None, None))
         ref_source = "d4rl" if ref_min is not None else None
     else:
+        _check_reference_scores(ref_min, ref_max, path)
         ref_source = "metadata"
     max_episode_steps = (info.max_episode_steps if info else None) \
         or minari_max_episode_steps(metadata) or max_episode_steps_of(name)
@@ -201,6 +206,18 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
                   "unflagged_ends": int(unflagged.sum())},
         env_model=recorded_model(family, kind, env_id),
     )
+
+
+def _check_reference_scores(ref_min, ref_max, path: Path) -> None:
+    """A file's own reference returns: two finite numbers, apart (a score divides by their
+    difference)."""
+    for key, value in (("ref_min_score", ref_min), ("ref_max_score", ref_max)):
+        if (isinstance(value, bool) or not isinstance(value, int | float | np.number)
+                or not np.isfinite(value)):
+            raise DatasetError(f"{path}: metadata {key} is {value!r}, expected a finite number")
+    if ref_min == ref_max:
+        raise DatasetError(f"{path}: metadata ref_min_score and ref_max_score are both "
+                           f"{ref_min!r}; no score can be normalised against them")
 
 
 def data_checksum(dataset: Dataset) -> str | None:
