@@ -656,7 +656,8 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     runs train. The ETA extrapolates the gradient steps trained so far in this
     invocation (behaviour-model fits and evaluations included in the time, not in the
     steps). A run another process is training (a second engine on the same runs directory)
-    is skipped and counted as ``elsewhere``: neither done nor failed."""
+    is skipped and counted as ``elsewhere``: neither done nor failed; one another process
+    finished before this one reached it counts as done from the next progress line."""
     stream = stream or sys.stderr
     first_cells: dict[Path, Cell] = {}  # one cell per run: the first of its seeds
     for cell in cells:
@@ -673,13 +674,18 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     away: set[int] = set()  # ... found training or finished by another process
     at_start = {id(c): _steps_logged(c) for c in todo}
 
-    def eta() -> str:
+    def finished_elsewhere() -> set[int]:
+        """The runs this process has not begun that another process finished meanwhile."""
+        return {id(c) for c in todo
+                if id(c) not in begun and RunDir(c.run_dir).result() is not None}
+
+    def eta(elsewhere: set[int]) -> str:
         """The steps left over the rate of those this process trained: a run that another
         process trains or finished drops out of both, and one that failed leaves nothing
         to do here and counts the steps it logged."""
         left = trained = 0
         for c in todo:
-            if id(c) in away:
+            if id(c) in away or id(c) in elsewhere:
                 continue
             steps = c.config["train"]["steps"]
             now = steps if id(c) in ended and id(c) not in failed else _steps_logged(c)
@@ -693,9 +699,10 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         where = f" | {last.run_label}: {outcome}" if last else ""
         elsewhere = f", {counts['elsewhere']} elsewhere" if counts["elsewhere"] else ""
         with lock:
-            print(f"[grid] {counts['done']}/{total} done, {counts['running']} running, "
-                  f"{counts['failed']} failed{elsewhere}, ETA {eta()}{where}", file=stream,
-                  flush=True)
+            others = finished_elsewhere()
+            print(f"[grid] {counts['done'] + len(others)}/{total} done, {counts['running']} "
+                  f"running, {counts['failed']} failed{elsewhere}, ETA {eta(others)}{where}",
+                  file=stream, flush=True)
 
     def start(cell: Cell):
         begun.add(id(cell))

@@ -544,6 +544,32 @@ def test_a_run_another_engine_finished_meanwhile_is_done_and_not_trained_here(ti
     assert (cell.run_dir / "failed.json").exists()  # not this attempt's to clear
 
 
+def test_a_run_another_engine_finishes_is_counted_done_at_once(tiny_spec, monkeypatch):
+    """The progress line counts a run another engine finished before this one reached it,
+    and leaves it out of the ETA."""
+    import io
+
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cells = expand(spec, spec.profile("smoke"))[:2]
+
+    def train(config, run_dir, threads):
+        if Path(run_dir) == cells[0].run_dir:
+            fake_result(cells[1].run_dir, 7.0)  # the other engine, meanwhile
+            return {"status": "finished", "normalized_score": 1.0}
+        return {**sweep.RunDir(run_dir).result(), "trained_here": False}
+
+    monkeypatch.setattr(sweep, "_train_cell", train)
+    stream = io.StringIO()
+    assert sweep.run_grid(cells, stream=stream, threads=1)["done"] == 2
+    lines = stream.getvalue().splitlines()
+    first = next(line for line in lines if line.endswith(f"{cells[0].run_label}: finished, "
+                                                           "score 1.0"))
+    assert first.startswith("[grid] 2/2 done, 0 running, 0 failed, ETA 0 min")
+    assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA 0 min")
+
+
 def test_the_local_executor_reports_while_a_run_trains(tiny_spec):
     import io
 
