@@ -494,7 +494,7 @@ def main(argv: list[str] | None = None) -> int:
         if error.filename is None:  # not about a file: a defect, shown in full
             raise
         # The machine refused a file (permissions, a full disk): one line, what and why.
-        print(f"spot: error: {error.filename}: {error.strerror}", file=sys.stderr)
+        print(f"spot: error: {error.filename}: {error.strerror or error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("spot: interrupted; rerun the same command to resume", file=sys.stderr)

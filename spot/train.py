@@ -272,7 +272,7 @@ class Trainer:
             rows = "1 row ends" if n == 1 else f"{n} rows end"
             print(f"spot: note: {dataset.path}: {rows} an episode without a terminal or timeout "
                   "(next_observations is not the following row's observation); the qlearning "
-                  "view, as D4RL's qlearning_dataset, joins it to the next episode; --view "
+                  "view, as D4RL's qlearning_dataset, joins each to the next episode; --view "
                   "transitions keeps episodes apart", file=sys.stderr)
         info = env_info(family)
         # Before training: it reads every array of the file, so a damaged one that no view
