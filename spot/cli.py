@@ -153,10 +153,10 @@ def cmd_datasets_info(args: argparse.Namespace) -> int:
 
     from spot import data
 
-    dataset = data.load(args.source, view="transitions", size=args.size)
+    views = data.load_views(args.source, ("transitions", "qlearning"), size=args.size)
+    dataset, qlearning = views["transitions"], views["qlearning"]
     returns = dataset.episode_returns
     terminals = int(dataset.terminals.sum())
-    qlearning = data.load(args.source, size=args.size, progress=False)
     info = {
         "name": dataset.name, "source": dataset.describe_source(), "path": dataset.path,
         "env": dataset.env_name, "rows": dataset.rows, "qlearning_transitions": len(qlearning),

@@ -80,6 +80,20 @@ def test_an_unflagged_episode_end_ends_the_episode_but_not_in_qlearning(tmp_path
     assert "1 row ends an episode without a terminal or timeout" in capsys.readouterr().err
 
 
+def test_several_views_of_a_file_read_it_once(tmp_path, monkeypatch):
+    rows = episodes_to_rows([20, 30], ["timeout", "terminal"])
+    path = write_d4rl_file(tmp_path / "hopper-medium-v2.hdf5", rows)
+    reads, read = [], data.read_d4rl_hdf5
+    monkeypatch.setattr(data, "read_d4rl_hdf5", lambda p: reads.append(p) or read(p))
+    views = data.load_views(str(path))
+    assert len(reads) == 1 and set(views) == set(data.VIEWS)
+    for view, dataset in views.items():
+        alone = data.load(str(path), view=view)
+        assert dataset.view == view and len(dataset) == len(alone)
+        np.testing.assert_array_equal(dataset.next_observations, alone.next_observations)
+        np.testing.assert_array_equal(dataset.timeouts, alone.timeouts)
+
+
 def test_qlearning_view_without_timeouts_uses_d4rl_step_counter(tmp_path):
     rows = episodes_to_rows([20, 2500], ["terminal", "cut"])
     path = write_d4rl_file(tmp_path / "hopper_random-v0.hdf5", rows, drop=("timeouts",))

@@ -50,7 +50,8 @@ from spot.data.zoo import content_checksum, ensure_zoo, zoo_ids
 from spot.envs import ENVS, family_of, recorded_model
 from spot.errors import DatasetError
 
-__all__ = ["Dataset", "data_checksum", "dataset_row", "load", "normalized_score", "VIEWS"]
+__all__ = ["Dataset", "data_checksum", "dataset_row", "load", "load_views", "normalized_score",
+           "VIEWS"]
 
 
 def _read(source: str, size: int | None, progress: bool):
@@ -148,8 +149,16 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
     ``zoo/<env>-<level>`` (generated on first use; ``size`` picks a smaller variant).
     ``view`` is ``qlearning`` (D4RL's ``qlearning_dataset``) or ``transitions``.
     """
-    if view not in VIEWS:
-        raise DatasetError(f"unknown dataset view {view!r}; choose one of: {', '.join(VIEWS)}")
+    return load_views(source, (view,), size, progress)[view]
+
+
+def load_views(source: str, views=VIEWS, size: int | None = None,
+               progress: bool = True) -> dict[str, Dataset]:
+    """`load` for several views of one dataset, read and validated once: {view: Dataset}."""
+    for view in views:
+        if view not in VIEWS:
+            raise DatasetError(f"unknown dataset view {view!r}; choose one of: "
+                               f"{', '.join(VIEWS)}")
     rows, metadata, name, path, kind = _read(source, size, progress)
     env_id = metadata.get("env_id") or env_id_of(metadata)
     if env_id is not None and not isinstance(env_id, str):
@@ -184,19 +193,12 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
     unflagged = unflagged_ends(rows)  # episode ends the file did not mark
     episode_rows = with_timeouts(rows, max_episode_steps, ends_at_terminals, cuts=unflagged)
     episode_rows = {**episode_rows, "timeouts": episode_rows["timeouts"] | unflagged}
-    transitions = make_view(rows if view == "qlearning" else episode_rows, view,
-                            max_episode_steps)
-    if not len(transitions["observations"]):
-        raise DatasetError(f"{path}: no transitions in its {view} view (every row is a "
-                           "timeout or the last row)")
-    return Dataset(
-        **transitions,
+    common = dict(
         name=name,
         env_name=info.gym_id if info else env_id,
         family=family,
         source=kind,
         path=str(path),
-        view=view,
         ref_min_score=None if ref_min is None else float(ref_min),
         ref_max_score=None if ref_max is None else float(ref_max),
         episode_returns=episode_returns(episode_rows, ends_at_terminals),
@@ -206,6 +208,15 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
                   "unflagged_ends": int(unflagged.sum())},
         env_model=recorded_model(family, kind, env_id),
     )
+    datasets = {}
+    for view in views:
+        transitions = make_view(rows if view == "qlearning" else episode_rows, view,
+                                max_episode_steps)
+        if not len(transitions["observations"]):
+            raise DatasetError(f"{path}: no transitions in its {view} view (every row is a "
+                               "timeout or the last row)")
+        datasets[view] = Dataset(**transitions, view=view, **common)
+    return datasets
 
 
 def _check_reference_scores(ref_min, ref_max, path: Path) -> None:
