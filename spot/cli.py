@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import re
 import sys
@@ -483,6 +484,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+REFUSALS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT}  # a full, read-only or over-quota disk
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -491,10 +495,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"spot: error: {error}", file=sys.stderr)
         return 2
     except OSError as error:
-        if error.filename is None:  # not about a file: a defect, shown in full
+        # The machine refused a file (permissions, a full or read-only disk): one line, what
+        # and why. Any other OSError may be a defect, and keeps its traceback.
+        if error.filename is None or not (isinstance(error, PermissionError)
+                                          or error.errno in REFUSALS):
             raise
-        # The machine refused a file (permissions, a full disk): one line, what and why.
-        print(f"spot: error: {error.filename}: {error.strerror or error}", file=sys.stderr)
+        print(f"spot: error: {error.filename}: {error.strerror}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("spot: interrupted; rerun the same command to resume", file=sys.stderr)

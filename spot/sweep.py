@@ -622,15 +622,11 @@ def _start_workers(pool, workers: int) -> set[int]:
     worker among the processes it knew when it last woke up, and CPython's pool (3.11) wakes
     for a submission before it starts the process the submission needs: a worker started on
     demand could die unnoticed until another run ended, its slot idle meanwhile. Once every
-    check-in has answered, the pool has woken with all its workers started. Returns their
-    pids."""
+    check-in has answered, the pool has woken with all its workers started (a pool of
+    ``workers``: it starts no more). Returns their pids; BrokenProcessPool if one died."""
     with tempfile.TemporaryDirectory(prefix="spot-workers-") as directory:
-        try:
-            futures = [pool.submit(_check_in, directory, workers) for _ in range(workers)]
-            return {future.result() for future in futures}
-        except BrokenProcessPool as error:
-            raise SpotError(f"the process executor could not start {workers} worker "
-                            f"processes ({error}); try --executor local") from error
+        futures = [pool.submit(_check_in, directory, workers) for _ in range(workers)]
+        return {future.result() for future in futures}
 
 
 def _heartbeat(stop: threading.Event, every_s: float, show) -> None:
@@ -677,7 +673,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     def finished_elsewhere() -> set[int]:
         """The runs this process has not begun that another process finished meanwhile."""
         return {id(c) for c in todo
-                if id(c) not in begun and RunDir(c.run_dir).result() is not None}
+                if id(c) not in begun and RunDir(c.run_dir).result_path.is_file()}
 
     def eta(elsewhere: set[int]) -> str:
         """The steps left over the rate of those this process trained: a run that another
@@ -741,11 +737,21 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
             beat.join()
     elif executor == "process":
         threads = threads or max(1, (os.cpu_count() or 1) // jobs)
-        queue = list(todo)
+        queue, tries = list(todo), 0
         while queue:  # one pool, or a new one after a worker process died
-            with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-                _start_workers(pool, min(jobs, len(queue)))
-                queue = _run_pool(pool, queue, jobs, threads, heartbeat_s, start, show,
+            workers = min(jobs, len(queue))
+            with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+                try:
+                    _start_workers(pool, workers)
+                except BrokenProcessPool as error:  # before any run: no run lost, try again
+                    tries += 1
+                    if tries == 3:
+                        raise SpotError(f"the process executor's worker processes died as "
+                                        f"they started, 3 times ({error}); try --executor "
+                                        "local") from error
+                    continue
+                tries = 0
+                queue = _run_pool(pool, queue, workers, threads, heartbeat_s, start, show,
                                   finish)
     else:
         raise SpotError(f"unknown executor {executor!r}; choose local or process")

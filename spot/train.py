@@ -267,13 +267,14 @@ class Trainer:
             raise SpotError(f"{dataset.path}: neither its name nor its metadata names the "
                             "environment it was recorded in; name the file after its D4RL id "
                             f"(hopper-medium-v2.hdf5) or with one of: {known}")
-        n = dataset.metadata["unflagged_ends"] if dataset is not None else 0
-        if n and t.view == "qlearning":
-            rows = "1 row ends" if n == 1 else f"{n} rows end"
+        unflagged = dataset.metadata["unflagged_ends"] if dataset is not None else 0
+        if unflagged and t.view == "qlearning":
+            rows = "1 row ends" if unflagged == 1 else f"{unflagged} rows end"
             print(f"spot: note: {dataset.path}: {rows} an episode without a terminal or timeout "
                   "(next_observations is not the following row's observation); the qlearning "
-                  "view, as D4RL's qlearning_dataset, joins each to the next episode; --view "
-                  "transitions keeps episodes apart", file=sys.stderr)
+                  "view, as D4RL's qlearning_dataset, joins each to the next episode; the "
+                  "transitions view (spot train --view transitions) keeps episodes apart",
+                  file=sys.stderr)
         info = env_info(family)
         # Before training: it reads every array of the file, so a damaged one that no view
         # uses stops the run here, not after its last step.

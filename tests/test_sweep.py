@@ -1,6 +1,7 @@
 """Specs, the grid engine and reports: validation, skipping, failures, kill and rerun."""
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -340,7 +341,11 @@ def test_a_dead_worker_fails_its_runs_and_the_grid_goes_on(tiny_spec, monkeypatc
     spec = load_spec(str(tiny_spec))
     cells = [c for c in expand(spec, spec.profile("smoke")) if not c.skipped]
     monkeypatch.setattr(sweep, "_train_cell", _die_or_wait)
+    pools, start_workers = [], sweep._start_workers
+    monkeypatch.setattr(sweep, "_start_workers",
+                        lambda pool, n: pools.append(n) or start_workers(pool, n))
     counts = sweep.run_grid(cells, executor="process", jobs=2, heartbeat_s=60)
+    assert pools == [2, 2]  # each pool started its workers before its runs
     # The pool of the first two runs broke with the first; the next pool trained the rest.
     assert counts == {"done": 2, "running": 0, "failed": 2, "elsewhere": 0}
     failed = [c for c in cells if c.status == "failed"]
@@ -353,6 +358,26 @@ def test_the_process_executor_starts_every_worker_before_the_first_run():
 
     with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
         assert len(sweep._start_workers(pool, 2)) == 2
+
+
+def test_workers_that_die_as_they_start_stop_the_grid_after_three_pools(tiny_spec,
+                                                                        monkeypatch):
+    from concurrent.futures.process import BrokenProcessPool
+
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cells = expand(spec, spec.profile("smoke"))[:2]
+    pools = []
+
+    def die(pool, workers):
+        pools.append(workers)
+        raise BrokenProcessPool("a worker died")
+
+    monkeypatch.setattr(sweep, "_start_workers", die)
+    with pytest.raises(SpotError, match="died as they started, 3 times"):
+        sweep.run_grid(cells, executor="process", jobs=2)
+    assert pools == [2, 2, 2] and [c.status for c in cells] == ["pending", "pending"]
 
 
 def test_killing_the_engine_loses_nothing_and_recomputes_nothing(tiny_spec):
@@ -561,8 +586,10 @@ def test_a_run_another_engine_finishes_is_counted_done_at_once(tiny_spec, monkey
         return {**sweep.RunDir(run_dir).result(), "trained_here": False}
 
     monkeypatch.setattr(sweep, "_train_cell", train)
+    clock = itertools.count(step=600)  # ten minutes a reading: a run left in shows in the ETA
+    monkeypatch.setattr(sweep.time, "monotonic", lambda: next(clock))
     stream = io.StringIO()
-    assert sweep.run_grid(cells, stream=stream, threads=1)["done"] == 2
+    assert sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)["done"] == 2
     lines = stream.getvalue().splitlines()
     first = next(line for line in lines if line.endswith(f"{cells[0].run_label}: finished, "
                                                            "score 1.0"))

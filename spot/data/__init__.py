@@ -9,11 +9,11 @@
 from __future__ import annotations
 
 import difflib
+import math
+import numbers
 import os
 import re
 from pathlib import Path
-
-import numpy as np
 
 from spot.data.d4rl import (
     D4RL_FILES,
@@ -152,7 +152,7 @@ def load(source: str, view: str = "qlearning", size: int | None = None,
     return load_views(source, (view,), size, progress)[view]
 
 
-def load_views(source: str, views=VIEWS, size: int | None = None,
+def load_views(source: str, views: tuple[str, ...] = VIEWS, size: int | None = None,
                progress: bool = True) -> dict[str, Dataset]:
     """`load` for several views of one dataset, read and validated once: {view: Dataset}."""
     for view in views:
@@ -193,7 +193,7 @@ def load_views(source: str, views=VIEWS, size: int | None = None,
     unflagged = unflagged_ends(rows)  # episode ends the file did not mark
     episode_rows = with_timeouts(rows, max_episode_steps, ends_at_terminals, cuts=unflagged)
     episode_rows = {**episode_rows, "timeouts": episode_rows["timeouts"] | unflagged}
-    common = dict(
+    common = dict(  # the views share these (read-only) values
         name=name,
         env_name=info.gym_id if info else env_id,
         family=family,
@@ -223,8 +223,12 @@ def _check_reference_scores(ref_min, ref_max, path: Path) -> None:
     """A file's own reference returns: two finite numbers, apart (a score divides by their
     difference)."""
     for key, value in (("ref_min_score", ref_min), ("ref_max_score", ref_max)):
-        if (isinstance(value, bool) or not isinstance(value, int | float | np.number)
-                or not np.isfinite(value)):
+        try:
+            finite = (isinstance(value, numbers.Real) and not isinstance(value, bool)
+                      and math.isfinite(value))
+        except OverflowError:  # an integer past float's range
+            finite = False
+        if not finite:
             raise DatasetError(f"{path}: metadata {key} is {value!r}, expected a finite number")
     if ref_min == ref_max:
         raise DatasetError(f"{path}: metadata ref_min_score and ref_max_score are both "
