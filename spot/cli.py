@@ -484,7 +484,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-REFUSALS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT}  # a full, read-only or over-quota disk
+# a full, read-only or over-quota disk (Windows has no EDQUOT)
+REFUSALS = {errno.ENOSPC, errno.EROFS, getattr(errno, "EDQUOT", errno.ENOSPC)}
 
 
 def main(argv: list[str] | None = None) -> int:
