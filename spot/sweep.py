@@ -652,8 +652,8 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     runs train. The ETA extrapolates the gradient steps trained so far in this
     invocation (behaviour-model fits and evaluations included in the time, not in the
     steps). A run another process is training (a second engine on the same runs directory)
-    is skipped and counted as ``elsewhere``: neither done nor failed; one another process
-    finished before this one reached it counts as done from the next progress line."""
+    is skipped and counted as ``elsewhere``: neither done nor failed, until it finishes. A
+    run another process finished counts as done from the next progress line."""
     stream = stream or sys.stderr
     first_cells: dict[Path, Cell] = {}  # one cell per run: the first of its seeds
     for cell in cells:
@@ -668,12 +668,19 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     ended: set[int] = set()  # ... and those of them that ended
     failed: set[int] = set()  # ... that failed
     away: set[int] = set()  # ... found training or finished by another process
+    busy: set[int] = set()  # ... found training in another process
     at_start = {id(c): _steps_logged(c) for c in todo}
 
     def finished_elsewhere() -> set[int]:
-        """The runs this process has not begun that another process finished meanwhile."""
-        return {id(c) for c in todo
-                if id(c) not in begun and RunDir(c.run_dir).result_path.is_file()}
+        """The runs another process finished that this one did not: those it has not begun
+        and those it found training there."""
+        return {id(c) for c in todo if (id(c) not in begun or id(c) in busy)
+                and RunDir(c.run_dir).result_path.is_file()}
+
+    def tally(others: set[int]) -> dict[str, int]:
+        """The counts with the runs other processes finished moved to done."""
+        return counts | {"done": counts["done"] + len(others),
+                         "elsewhere": counts["elsewhere"] - len(others & busy)}
 
     def eta(elsewhere: set[int]) -> str:
         """The steps left over the rate of those this process trained: a run that another
@@ -693,11 +700,12 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
 
     def show(last: Cell | None = None, outcome: str = ""):
         where = f" | {last.run_label}: {outcome}" if last else ""
-        elsewhere = f", {counts['elsewhere']} elsewhere" if counts["elsewhere"] else ""
         with lock:
             others = finished_elsewhere()
-            print(f"[grid] {counts['done'] + len(others)}/{total} done, {counts['running']} "
-                  f"running, {counts['failed']} failed{elsewhere}, ETA {eta(others)}{where}",
+            now = tally(others)
+            elsewhere = f", {now['elsewhere']} elsewhere" if now["elsewhere"] else ""
+            print(f"[grid] {now['done']}/{total} done, {now['running']} running, "
+                  f"{now['failed']} failed{elsewhere}, ETA {eta(others)}{where}",
                   file=stream, flush=True)
 
     def start(cell: Cell):
@@ -711,6 +719,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         if result["status"] == "elsewhere" or not result.get("trained_here", True):
             away.add(id(cell))
         if result["status"] == "elsewhere":
+            busy.add(id(cell))
             counts["elsewhere"] += 1
             show(cell, "skipped, another process is training it")
         elif result["status"] == "failed":
@@ -755,4 +764,4 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
                                   finish)
     else:
         raise SpotError(f"unknown executor {executor!r}; choose local or process")
-    return counts
+    return tally(finished_elsewhere())

@@ -597,6 +597,33 @@ def test_a_run_another_engine_finishes_is_counted_done_at_once(tiny_spec, monkey
     assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA 0 min")
 
 
+def test_a_run_found_training_elsewhere_is_counted_done_once_it_finishes(tiny_spec,
+                                                                         monkeypatch):
+    """A run this engine skipped because another was training it moves from elsewhere to
+    done when that engine finishes it, on the progress line and in the counts returned."""
+    import io
+
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cells = expand(spec, spec.profile("smoke"))[:2]
+
+    def train(config, run_dir, threads):
+        if Path(run_dir) == cells[0].run_dir:
+            return {"status": "elsewhere", "reason": "another process holds its lock"}
+        fake_result(cells[0].run_dir, 7.0)  # the other engine finishes it meanwhile
+        return {"status": "finished", "normalized_score": 1.0}
+
+    monkeypatch.setattr(sweep, "_train_cell", train)
+    stream = io.StringIO()
+    counts = sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)
+    assert counts == {"done": 2, "running": 0, "failed": 0, "elsewhere": 0}
+    lines = stream.getvalue().splitlines()
+    skipped = next(line for line in lines if line.endswith("another process is training it"))
+    assert skipped.startswith("[grid] 0/2 done, 0 running, 0 failed, 1 elsewhere")
+    assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA")
+
+
 def test_the_local_executor_reports_while_a_run_trains(tiny_spec):
     import io
 
