@@ -662,7 +662,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     runs = list(first_cells.values())
     todo = [c for c in runs if c.status in ("pending", "interrupted", "failed")]
     total = len(runs)
-    counts = {"done": total - len(todo), "running": 0, "failed": 0, "elsewhere": 0}
+    counts = {"done": total - len(todo), "running": 0, "failed": 0}
     started = time.monotonic()
     begun: set[int] = set()  # id() of the cells whose runs this process started
     ended: set[int] = set()  # ... and those of them that ended
@@ -678,9 +678,10 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
                 and RunDir(c.run_dir).result_path.is_file()}
 
     def tally(others: set[int]) -> dict[str, int]:
-        """The counts with the runs other processes finished moved to done."""
+        """The counts, with the runs other processes finished (``others``) as done and
+        those they still train as ``elsewhere``."""
         return counts | {"done": counts["done"] + len(others),
-                         "elsewhere": counts["elsewhere"] - len(others & busy)}
+                         "elsewhere": len(busy - others)}
 
     def eta(elsewhere: set[int]) -> str:
         """The steps left over the rate of those this process trained: a run that another
@@ -720,7 +721,6 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
             away.add(id(cell))
         if result["status"] == "elsewhere":
             busy.add(id(cell))
-            counts["elsewhere"] += 1
             show(cell, "skipped, another process is training it")
         elif result["status"] == "failed":
             failed.add(id(cell))
