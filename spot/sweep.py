@@ -573,15 +573,18 @@ def _eta(left: int, trained: int, elapsed_s: float) -> str:
 
 
 def _run_pool(pool, queue: list[Cell], jobs: int, threads: int, heartbeat_s: float,
-              start, show, finish) -> list[Cell]:
+              ready, start, show, finish) -> list[Cell]:
     """Train ``queue`` in ``pool``, at most ``jobs`` runs submitted at a time (so every
-    submitted run is a running one). A worker process that dies (out of memory, killed)
-    breaks the pool: the runs it was training are recorded as failed, the rest of the queue
-    is returned for a new pool."""
+    submitted run is a running one), dropping those not ``ready`` when their turn comes. A
+    worker process that dies (out of memory, killed) breaks the pool: the runs it was
+    training are recorded as failed, the rest of the queue is returned for a new pool."""
     queue, running = list(queue), {}
     broken = False
     while (queue or running) and not broken:
         while queue and len(running) < jobs:
+            if not ready(queue[0]):
+                queue.pop(0)
+                continue
             try:
                 future = pool.submit(_train_cell, queue[0].config, str(queue[0].run_dir),
                                      threads)
@@ -709,6 +712,14 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
                   f"{now['failed']} failed{elsewhere}, ETA {eta(others)}{where}",
                   file=stream, flush=True)
 
+    def ready(cell: Cell) -> bool:
+        """Whether the run is still to train when its turn comes: another process may have
+        finished it since the grid was read (it then counts as done, not begun here)."""
+        if RunDir(cell.run_dir).result_path.is_file():
+            show(cell, "finished by another process")
+            return False
+        return True
+
     def start(cell: Cell):
         begun.add(id(cell))
         counts["running"] += 1
@@ -738,7 +749,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         beat = threading.Thread(target=_heartbeat, args=(quiet, heartbeat_s, show), daemon=True)
         beat.start()
         try:
-            for cell in todo:
+            for cell in filter(ready, todo):  # lazy: each run is checked at its turn
                 start(cell)
                 finish(cell, _train_cell(cell.config, str(cell.run_dir), threads))
         finally:
@@ -760,8 +771,8 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
                                         "local") from error
                     continue
                 tries = 0
-                queue = _run_pool(pool, queue, workers, threads, heartbeat_s, start, show,
-                                  finish)
+                queue = _run_pool(pool, queue, workers, threads, heartbeat_s, ready, start,
+                                  show, finish)
     else:
         raise SpotError(f"unknown executor {executor!r}; choose local or process")
     return tally(finished_elsewhere())

@@ -624,6 +624,34 @@ def test_a_run_found_training_elsewhere_is_counted_done_once_it_finishes(tiny_sp
     assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA")
 
 
+def test_a_run_another_engine_finished_before_its_turn_is_not_started(tiny_spec,
+                                                                       monkeypatch):
+    """A run that another engine finished while this one trained an earlier run is not
+    started (nor shown as running) when its turn comes: it counts as done."""
+    import io
+
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cells = expand(spec, spec.profile("smoke"))[:2]
+    trained = []
+
+    def train(config, run_dir, threads):
+        trained.append(Path(run_dir))
+        fake_result(cells[1].run_dir, 7.0)  # the other engine finishes the next run meanwhile
+        return {"status": "finished", "normalized_score": 1.0}
+
+    monkeypatch.setattr(sweep, "_train_cell", train)
+    stream = io.StringIO()
+    counts = sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)
+    assert trained == [cells[0].run_dir]
+    assert counts == {"done": 2, "running": 0, "failed": 0, "elsewhere": 0}
+    lines = stream.getvalue().splitlines()
+    assert sum(line.endswith(": started") for line in lines) == 1
+    assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA")
+    assert lines[-1].endswith(": finished by another process")
+
+
 def test_the_local_executor_reports_while_a_run_trains(tiny_spec):
     import io
 
