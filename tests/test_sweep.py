@@ -571,7 +571,40 @@ def test_a_run_another_engine_finished_meanwhile_is_done_and_not_trained_here(ti
 
 def test_a_run_another_engine_finishes_is_counted_done_at_once(tiny_spec, monkeypatch):
     """The progress line counts a run another engine finished before this one reached it,
-    and leaves it out of the ETA."""
+    and leaves it out of the ETA; this engine does not start it (nor show it running)."""
+    import io
+
+    from spot import sweep
+
+    spec = load_spec(str(tiny_spec))
+    cells = expand(spec, spec.profile("smoke"))[:2]
+    trained = []
+
+    def train(config, run_dir, threads):
+        trained.append(Path(run_dir))
+        fake_result(cells[1].run_dir, 7.0)  # the other engine, meanwhile
+        return {"status": "finished", "normalized_score": 1.0}
+
+    monkeypatch.setattr(sweep, "_train_cell", train)
+    clock = itertools.count(step=600)  # ten minutes a reading: a run left in shows in the ETA
+    monkeypatch.setattr(sweep.time, "monotonic", lambda: next(clock))
+    stream = io.StringIO()
+    counts = sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)
+    assert trained == [cells[0].run_dir]
+    assert counts == {"done": 2, "running": 0, "failed": 0, "elsewhere": 0}
+    lines = stream.getvalue().splitlines()
+    first = next(line for line in lines if line.endswith(f"{cells[0].run_label}: finished, "
+                                                           "score 1.0"))
+    assert first.startswith("[grid] 2/2 done, 0 running, 0 failed, ETA 0 min")
+    assert sum(line.endswith(": started") for line in lines) == 1
+    assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA 0 min")
+    assert lines[-1].endswith(f"{cells[1].run_label}: finished by another process")
+
+
+def test_a_run_another_engine_finishes_as_this_one_starts_it_is_counted_once(tiny_spec,
+                                                                             monkeypatch):
+    """A run another engine finishes after this one's turn check, before its guard (the
+    trainer then returns that engine's result, not trained here), counts as done once."""
     import io
 
     from spot import sweep
@@ -581,19 +614,15 @@ def test_a_run_another_engine_finishes_is_counted_done_at_once(tiny_spec, monkey
 
     def train(config, run_dir, threads):
         if Path(run_dir) == cells[0].run_dir:
-            fake_result(cells[1].run_dir, 7.0)  # the other engine, meanwhile
             return {"status": "finished", "normalized_score": 1.0}
+        fake_result(cells[1].run_dir, 7.0)  # the other engine, between the check and the guard
         return {**sweep.RunDir(run_dir).result(), "trained_here": False}
 
     monkeypatch.setattr(sweep, "_train_cell", train)
-    clock = itertools.count(step=600)  # ten minutes a reading: a run left in shows in the ETA
-    monkeypatch.setattr(sweep.time, "monotonic", lambda: next(clock))
     stream = io.StringIO()
-    assert sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)["done"] == 2
+    counts = sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)
+    assert counts == {"done": 2, "running": 0, "failed": 0, "elsewhere": 0}
     lines = stream.getvalue().splitlines()
-    first = next(line for line in lines if line.endswith(f"{cells[0].run_label}: finished, "
-                                                           "score 1.0"))
-    assert first.startswith("[grid] 2/2 done, 0 running, 0 failed, ETA 0 min")
     assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA 0 min")
 
 
@@ -622,34 +651,6 @@ def test_a_run_found_training_elsewhere_is_counted_done_once_it_finishes(tiny_sp
     skipped = next(line for line in lines if line.endswith("another process is training it"))
     assert skipped.startswith("[grid] 0/2 done, 0 running, 0 failed, 1 elsewhere")
     assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA")
-
-
-def test_a_run_another_engine_finished_before_its_turn_is_not_started(tiny_spec,
-                                                                       monkeypatch):
-    """A run that another engine finished while this one trained an earlier run is not
-    started (nor shown as running) when its turn comes: it counts as done."""
-    import io
-
-    from spot import sweep
-
-    spec = load_spec(str(tiny_spec))
-    cells = expand(spec, spec.profile("smoke"))[:2]
-    trained = []
-
-    def train(config, run_dir, threads):
-        trained.append(Path(run_dir))
-        fake_result(cells[1].run_dir, 7.0)  # the other engine finishes the next run meanwhile
-        return {"status": "finished", "normalized_score": 1.0}
-
-    monkeypatch.setattr(sweep, "_train_cell", train)
-    stream = io.StringIO()
-    counts = sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)
-    assert trained == [cells[0].run_dir]
-    assert counts == {"done": 2, "running": 0, "failed": 0, "elsewhere": 0}
-    lines = stream.getvalue().splitlines()
-    assert sum(line.endswith(": started") for line in lines) == 1
-    assert lines[-1].startswith("[grid] 2/2 done, 0 running, 0 failed, ETA")
-    assert lines[-1].endswith(": finished by another process")
 
 
 def test_the_local_executor_reports_while_a_run_trains(tiny_spec):
