@@ -43,14 +43,13 @@ from __future__ import annotations
 
 import copy
 import csv
-import hashlib
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 from spot.agents import Batch, CheckpointedAgent, register
-from spot.behavior import BehaviorConfig, fit_behavior, make_behavior_model
+from spot.behavior import BehaviorConfig, fit_on_dataset, make_behavior_model
 from spot.data import dataset_row
 from spot.envs import family_of
 from spot.nets import (
@@ -194,16 +193,8 @@ class SPOT(CheckpointedAgent):
     def pretrain(self, dataset, normalizer, seeds: list[int], progress: bool = True) -> None:
         """Fit (or load from the cache) the frozen behaviour model on the dataset's (s, a)."""
         c = self.config
-        observations = torch.as_tensor(normalizer(dataset.observations), device=self.device)
-        actions = torch.as_tensor(dataset.actions, device=self.device)
-        digest = hashlib.sha256(dataset.observations.tobytes())
-        digest.update(dataset.actions.tobytes())
-        key = {"dataset": dataset.name, "rows": len(dataset), "view": dataset.view,
-               "content": digest.hexdigest()[:16],
-               "normalize_states": c.normalize_states, "behavior": asdict(c.behavior),
-               "seeds": seeds, "device": self.device.type}
-        self.behavior.requires_grad_(True)
-        fit_behavior(self.behavior, observations, actions, c.behavior, seeds[0], key, progress)
+        fit_on_dataset(self.behavior, dataset, normalizer, c.behavior, c.normalize_states, seeds,
+                       progress)
 
     def neg_log_density(self, obs: Tensor, action: Tensor) -> Tensor:
         """-log pi_beta(a|s) estimate per member and sample, (K, B); gradient only into a.

@@ -18,9 +18,10 @@ latent dimension 2 x action dimension; loss MSE(decode(s, z), a) + beta * KL, bo
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -187,6 +188,23 @@ def fit_behavior(model: nn.Module, observations: Tensor, actions: Tensor,
     model.load_state_dict(torch.load(final, map_location=observations.device,
                                      weights_only=True))
     return model.requires_grad_(False).eval()
+
+
+def fit_on_dataset(model: nn.Module, dataset, normalizer, config: BehaviorConfig,
+                   normalize_states: bool, seeds: list[int], progress: bool = True) -> nn.Module:
+    """`fit_behavior` on a dataset's (s, a), states as the agent sees them; the cache key names
+    the data by content, so every algorithm asking for the same model on the same data (SPOT,
+    EMaQ, a frozen-VAE BCQ) gets the one fitted model."""
+    device = next(model.parameters()).device
+    observations = torch.as_tensor(normalizer(dataset.observations), device=device)
+    actions = torch.as_tensor(dataset.actions, device=device)
+    digest = hashlib.sha256(dataset.observations.tobytes())
+    digest.update(dataset.actions.tobytes())
+    key = {"dataset": dataset.name, "rows": len(dataset), "view": dataset.view,
+           "content": digest.hexdigest()[:16], "normalize_states": normalize_states,
+           "behavior": asdict(config), "seeds": seeds, "device": device.type}
+    model.requires_grad_(True)
+    return fit_behavior(model, observations, actions, config, seeds[0], key, progress)
 
 
 def _fit(model: nn.Module, observations: Tensor, actions: Tensor, config: BehaviorConfig,

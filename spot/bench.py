@@ -37,6 +37,7 @@ class StepSetup:
     step: callable
     members: int
     device: torch.device
+    batch: int
 
 
 def synthetic_tensors(rows: int, obs_dim: int, act_dim: int, max_action: float,
@@ -77,7 +78,7 @@ def make_step(algo: str, env: str = "halfcheetah", members: int = 1, device: str
             optimizer.step()
             return {"loss": loss.detach()}
 
-        return StepSetup(step, members, device)
+        return StepSetup(step, members, device, config.batch_size)
     agent_cls = algorithm(algo)
     agent_config = config_from_dict(agent_cls.Config, (overrides or {}) | (
         {"compile": True, "compile_mode": compile_mode} if compile else {}), f"{algo} config")
@@ -89,7 +90,7 @@ def make_step(algo: str, env: str = "halfcheetah", members: int = 1, device: str
         with update_context(device, precision, agent_config):  # as the trainer runs it
             return agent.update(sample(), iteration)
 
-    return StepSetup(step, members, device)
+    return StepSetup(step, members, device, agent_config.batch_size)
 
 
 def _synchronize(device: torch.device) -> None:
@@ -125,7 +126,7 @@ def train_step(algo: str, env: str = "halfcheetah", members: int = 1, steps: int
                       overrides=overrides, compile_mode=compile_mode)
     rate = time_steps(setup, steps, warmup)
     return {"benchmark": "train-step", "algo": algo, "env": env, "members": members,
-            "precision": precision, "compile": compile and compile_mode, "batch": 256,
+            "precision": precision, "compile": compile and compile_mode, "batch": setup.batch,
             "steps": steps, "settings": overrides or {},
             "it_per_s": round(rate, 2)} | _context(device)
 

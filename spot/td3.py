@@ -26,6 +26,13 @@ def critic_update(critic: nn.Module, critic_target: nn.Module, optimizer: torch.
     with torch.no_grad():
         next_q = critic_target(batch.next_observations, next_actions).min(dim=1).values
         target = batch.rewards + discount * batch.not_dones * (next_q + next_entropy_bonus)
+    return regress_critics(critic, optimizer, batch, target)
+
+
+def regress_critics(critic: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch,
+                    target: Tensor) -> dict[str, Tensor]:
+    """One step of every critic towards the target y (members, B): loss = sum_i MSE(Q_i(s, a),
+    y) per member."""
     q = critic(batch.observations, batch.actions)  # (members, n, B)
     loss = (q - target.unsqueeze(1)).pow(2).mean(dim=2).sum(dim=1)  # (members,)
     optimizer.zero_grad(set_to_none=True)

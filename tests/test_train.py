@@ -247,7 +247,7 @@ def test_a_resumed_spot_run_takes_its_behaviour_model_from_the_checkpoint(
     def refit(*args, **kwargs):
         raise AssertionError("the behaviour model was fitted again")
 
-    monkeypatch.setattr(spot.agent, "fit_behavior", refit)
+    monkeypatch.setattr(spot.agent, "fit_on_dataset", refit)
     Trainer(spot_config(), run, progress=False).fit()
     assert (run / "metrics.csv").read_text() == finished
 
