@@ -391,3 +391,19 @@ def test_a_paused_run_resumes_to_the_uninterrupted_result(tmp_path, algo, settin
     whole = (tmp_path / "whole" / "metrics.csv").read_text()
     assert (tmp_path / "paused" / "metrics.csv").read_text() == whole
     assert "eval_score" in whole.splitlines()[0]
+
+
+def test_the_baselines_spec_gives_each_method_its_own_behaviour_schedule():
+    from spot.sweep import expand, load_spec
+
+    spec = load_spec("baselines")
+    for profile in ("smoke", "quick", "paper"):
+        cells = expand(spec, spec.profile(profile))
+        assert len(cells) == 5 * 2 * len(spec.profile(profile).seeds)
+    steps = {profile: {c.method.key: c.config["agent"].get("behavior_steps")
+                       for c in expand(spec, spec.profile(profile))}
+             for profile in ("quick", "paper")}
+    assert steps["quick"] == {"td3_bc": None, "spot": 20000, "bcq": 20000, "emaq": 20000,
+                              "plas": 20000}
+    assert steps["paper"] == {"td3_bc": None, "spot": 100_000, "bcq": 100_000,
+                              "emaq": 100_000, "plas": 500_000}
