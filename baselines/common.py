@@ -6,7 +6,7 @@
 - BCQ's perturbation xi(s, a) (PLAS-P reuses it, unscaled by max_action);
 - a generator of their own for the actions they sample when acting, so that an evaluation (or a
   probe) draws nothing from the training's random stream, checkpointed with the agent;
-- checks of the knobs, raised as ValueError (one line through `spot.config`).
+- the checks of the settings they all have.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from spot.agents import CheckpointedAgent
+from spot.config import check_at_least, check_positive, check_unit
 from spot.nets import MemberMLP
 
 
@@ -80,25 +81,6 @@ class SamplingAgent(CheckpointedAgent):
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         self.act_generator.set_state(state["act_generator"].cpu())
-
-
-def check_positive(**values: float) -> None:
-    for name, value in values.items():
-        if not value > 0:
-            raise ValueError(f"{name} must be positive, got {value!r}")
-
-
-def check_at_least(minimum: float, **values: float) -> None:
-    for name, value in values.items():
-        if not value >= minimum:
-            raise ValueError(f"{name} must be at least {minimum}, got {value!r}")
-
-
-def check_unit(**values: float) -> None:
-    """Values in [0, 1]."""
-    for name, value in values.items():
-        if not 0.0 <= value <= 1.0:
-            raise ValueError(f"{name} must be in [0, 1], got {value!r}")
 
 
 def check_common(config) -> None:

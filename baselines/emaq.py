@@ -36,14 +36,13 @@ from torch import Tensor
 from baselines.common import (
     SamplingAgent,
     argmax_q1,
-    check_at_least,
     check_common,
-    check_positive,
     max_over_samples,
     repeat_states,
 )
 from spot.agents import Batch, register
 from spot.behavior import VAE, BehaviorConfig, fit_on_dataset
+from spot.config import check_at_least, check_positive
 from spot.nets import Critics, adam, soft_update
 from spot.td3 import regress_critics
 

@@ -29,13 +29,12 @@ from torch import Tensor, nn
 
 from baselines.common import (
     Perturbation,
-    check_at_least,
     check_common,
-    check_positive,
     soft_clipped,
 )
 from spot.agents import Batch, CheckpointedAgent, register
 from spot.behavior import VAE, BehaviorConfig, fit_on_dataset
+from spot.config import check_at_least, check_positive
 from spot.nets import Critics, DeterministicActor, adam, soft_update
 from spot.td3 import regress_critics
 

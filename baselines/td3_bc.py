@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from spot.agents import Batch, CheckpointedAgent, register
+from spot.config import check_at_least, check_positive, check_unit
 from spot.nets import (
     Critics,
     DeterministicActor,
@@ -47,6 +48,12 @@ class TD3BCConfig:
 
     def __post_init__(self):
         check_compile_mode(self.compile_mode)
+        check_positive(alpha=self.alpha, actor_lr=self.actor_lr, critic_lr=self.critic_lr,
+                       tau=self.tau)
+        check_unit(discount=self.discount, tau=self.tau)
+        check_at_least(0, policy_noise=self.policy_noise, noise_clip=self.noise_clip,
+                       exploration_noise=self.exploration_noise)
+        check_at_least(1, policy_freq=self.policy_freq, batch_size=self.batch_size)
 
 
 @register("td3_bc")

@@ -50,6 +50,7 @@ from torch import Tensor, nn
 
 from spot.agents import Batch, CheckpointedAgent, register
 from spot.behavior import BehaviorConfig, fit_on_dataset, make_behavior_model
+from spot.config import check_at_least, check_positive, check_unit
 from spot.data import dataset_row
 from spot.envs import family_of
 from spot.nets import (
@@ -105,6 +106,20 @@ class SPOTConfig:
 
     def __post_init__(self):
         check_compile_mode(self.compile_mode)
+        check_at_least(0, lam=self.lam, policy_noise=self.policy_noise,
+                       noise_clip=self.noise_clip, exploration_noise=self.exploration_noise,
+                       beta=self.beta, lam_end=self.lam_end)
+        check_positive(actor_lr=self.actor_lr, critic_lr=self.critic_lr, alpha_lr=self.alpha_lr,
+                       behavior_lr=self.behavior_lr, tau=self.tau, divergence_q=self.divergence_q)
+        check_unit(discount=self.discount, tau=self.tau, actor_dropout=self.actor_dropout,
+                   lam_end=self.lam_end)
+        check_at_least(1, num_samples=self.num_samples, policy_freq=self.policy_freq,
+                       batch_size=self.batch_size, behavior_steps=self.behavior_steps,
+                       behavior_batch_size=self.behavior_batch_size)
+        if self.lam_decay_steps is not None:
+            check_at_least(1, lam_decay_steps=self.lam_decay_steps)
+        if self.density not in ("elbo", "iwae"):
+            raise ValueError(f"unknown density {self.density!r}; known: elbo, iwae")
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown SPOT variant {self.variant!r}; known: {', '.join(VARIANTS)}")
         if self.variant == "gaussian":

@@ -15,6 +15,29 @@ PRECISIONS = ("fp32", "bf16")
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune")
 
 
+# Range checks for configs' __post_init__: a ValueError, which `config_from_dict` turns into
+# one line naming the config and the setting.
+
+def check_positive(**values: float) -> None:
+    for name, value in values.items():
+        if not value > 0:
+            raise ValueError(f"{name} must be positive, got {value!r}")
+
+
+def check_at_least(minimum: float, **values: float) -> None:
+    for name, value in values.items():
+        if not value >= minimum:
+            raise ValueError(f"{name} must be at least {minimum}, got {value!r}")
+
+
+def check_unit(**values: float) -> None:
+    """Values in [0, 1]."""
+    for name, value in values.items():
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+
+
+
 def config_from_dict(cls, values: dict[str, Any], where: str = "config"):
     """Build dataclass ``cls`` from ``values``, rejecting unknown keys and wrong types."""
     fields = {f.name: f for f in dataclasses.fields(cls)}

@@ -12,7 +12,7 @@ import hashlib
 import json
 import os
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import torch
@@ -174,6 +174,14 @@ class RunDir:
                 yield
             finally:
                 _TRAINING.discard(key)
+
+    def remove_unstarted(self) -> None:
+        """Remove what `claim` and `training` wrote for a run that never started, and the
+        directory if nothing else is in it."""
+        for path in (self.config_path, self.path / "train.lock"):
+            path.unlink(missing_ok=True)
+        with suppress(OSError):
+            self.path.rmdir()
 
     def result(self) -> dict | None:
         if self.result_path.is_file():

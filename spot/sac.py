@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from spot.agents import Batch, CheckpointedAgent, register
+from spot.config import check_at_least, check_positive, check_unit
 from spot.nets import Critics, MemberMLP, soft_update
 from spot.td3 import critic_update
 
@@ -68,6 +69,12 @@ class SACConfig:
     hidden: tuple[int, ...] = (256, 256)
     batch_size: int = 256
     normalize_states: bool = False
+
+    def __post_init__(self):
+        check_positive(actor_lr=self.actor_lr, critic_lr=self.critic_lr, alpha_lr=self.alpha_lr,
+                       initial_alpha=self.initial_alpha, tau=self.tau)
+        check_unit(discount=self.discount, tau=self.tau)
+        check_at_least(1, batch_size=self.batch_size)
 
 
 @register("sac")

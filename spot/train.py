@@ -277,16 +277,24 @@ class Trainer:
         """Train to the end (or resume and finish); returns the contents of ``result.json``
         ({"status": "paused", "steps": N} when it stopped at ``stop_at``). One process at a
         time trains a run directory: in another, `RunBusy`."""
+        created = not self.run.config_path.is_file()
         digest = self.run.claim(self.config)
         # Asked before the guard too: a finished run is read, also where it cannot be written
         # (a read-only checkout), and asked again under it, in case another process just
         # finished it.
         if (finished := self.run.result()) is not None:
             return finished
-        with self.run.training():
-            if (finished := self.run.result()) is not None:
-                return finished
-            return self._train(digest)
+        try:
+            with self.run.training():
+                if (finished := self.run.result()) is not None:
+                    return finished
+                return self._train(digest)
+        except BaseException:
+            # Failed before its first step (an unknown dataset, an unreadable file, a bad
+            # setting): no directory is left behind for a run that never started.
+            if created and not self.run.segments_path.is_file():
+                self.run.remove_unstarted()
+            raise
 
     def _train(self, digest: str) -> dict:
         t = self.train

@@ -365,3 +365,39 @@ def test_a_probed_run_trains_as_an_unprobed_one_and_a_paused_one_as_a_whole_one(
         config(probe_size=-1)
     with pytest.raises(SpotError, match="stop_at must be a positive multiple of log_every"):
         Trainer(probed_config, tmp_path / "other", stop_at=150)
+
+
+@pytest.mark.parametrize("algo, setting, message", [
+    ("spot", "lam=-0.1", "spot config: lam must be at least 0"),
+    ("td3_bc", "alpha=0", "td3_bc config: alpha must be positive"),
+    ("td3_bc", "batch_size=0", "td3_bc config: batch_size must be at least 1"),
+    ("spot", "actor_lr=-3e-4", "spot config: actor_lr must be positive"),
+    ("spot", "discount=1.5", "spot config: discount must be in [0, 1]"),
+    ("sac", "critic_lr=0", "sac config: critic_lr must be positive"),
+])
+def test_a_setting_out_of_range_is_refused_in_one_line_before_any_work(
+        tmp_path, capsys, algo, setting, message):
+    out = tmp_path / "run"
+    assert main(["train", "--algo", algo, "--dataset", "zoo/hopper-random", "--steps", "10",
+                 "--set", setting, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("dataset, message", [
+    ("zoo/hopper-mediun", "unknown zoo dataset"), ("missing.hdf5", "missing.hdf5")])
+def test_a_run_that_fails_before_training_leaves_no_run_directory(
+        tmp_path, capsys, dataset, message):
+    out = tmp_path / "run"
+    assert main(["train", "--algo", "td3_bc", "--dataset", str(tmp_path / dataset)
+                 if dataset.endswith(".hdf5") else dataset, "--steps", "10", "--out", str(out),
+                 "--quiet"]) != 0
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+    kept = tmp_path / "kept"  # a directory of the user's own is left, with what it held
+    kept.mkdir()
+    (kept / "notes.txt").write_text("mine")
+    assert main(["train", "--algo", "td3_bc", "--dataset", "zoo/hopper-mediun", "--steps",
+                 "10", "--out", str(kept), "--quiet"]) != 0
+    assert sorted(p.name for p in kept.iterdir()) == ["notes.txt"]
