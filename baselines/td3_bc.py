@@ -43,7 +43,7 @@ class TD3BCConfig:
     batch_size: int = 256
     normalize_states: bool = True
     exploration_noise: float = 0.1  # online fine-tuning: N(0, (0.1 max_action)^2)
-    compile: bool = False  # torch.compile the networks (opt-in; see the README's performance)
+    compile: bool = False  # torch.compile the networks (opt-in; docs/performance.md)
     compile_mode: str = "default"  # torch.compile's mode; "reduce-overhead": CUDA graphs
 
     def __post_init__(self):

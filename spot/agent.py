@@ -101,7 +101,7 @@ class SPOTConfig:
     behavior_lr: float = 1e-3
     behavior_batch_size: int = 256
     beta: float = 0.5
-    compile: bool = False  # torch.compile the networks (opt-in; see the README's performance)
+    compile: bool = False  # torch.compile the networks (opt-in; docs/performance.md)
     compile_mode: str = "default"  # torch.compile's mode; "reduce-overhead": CUDA graphs
 
     def __post_init__(self):
