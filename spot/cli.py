@@ -188,12 +188,12 @@ def cmd_datasets_info(args: argparse.Namespace) -> int:
 
 
 def cmd_datasets_generate(args: argparse.Namespace) -> int:
-    from spot.data.zoo import generate, record, split_variant
+    from spot.data.zoo import generate, is_variant, record
 
     if args.record and args.size is not None:
         raise SpotError("--record applies to full-size datasets only (no --size)")
     for name in args.names:
-        if args.record and split_variant(name)[1] != 1.0:
+        if args.record and is_variant(name):
             raise SpotError(f"{name}: a variant is not the zoo's recipe; --record takes "
                             "the recipe's datasets only")
         path = generate(name, args.size, progress=not args.quiet)
@@ -270,8 +270,8 @@ def cmd_datasets_train_behavior(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     for family in args.envs:
-        print(f"SAC behaviour run: {behavior_run_dir(family)}", file=sys.stderr)
-        result = train_behavior(family, args.steps, progress=not args.quiet)
+        print(f"SAC behaviour run: {behavior_run_dir(family, args.seed)}", file=sys.stderr)
+        result = train_behavior(family, args.steps, progress=not args.quiet, seed=args.seed)
         print(json.dumps({"env": result["env"], "steps": result["steps"],
                           "final_return": result["members"][0]["final_return"]}))
     return 0
@@ -535,6 +535,9 @@ def build_parser() -> argparse.ArgumentParser:
                           help="SAC steps (default: the run's recorded budget; more extends a "
                                "run, also a finished one, from its last checkpoint)")
     behavior.add_argument("--threads", type=int, help="torch threads (1 to run envs side by side)")
+    behavior.add_argument("--seed", type=int, default=0,
+                          help="0: the recipe's run; another seed trains another run of the "
+                               "recipe (its medium snapshot makes zoo/<env>-medium-sac<seed>)")
     behavior.add_argument("--quiet", action="store_true")
     behavior.set_defaults(func=cmd_datasets_train_behavior)
     return parser

@@ -378,3 +378,43 @@ def test_a_variant_collects_with_the_policys_std_scaled(behavior_run):
     assert (np.abs(wider.actions) > 0.99).mean() > (np.abs(recipe.actions) > 0.99).mean()
     with pytest.raises(zoo.DatasetError, match="unknown zoo dataset"):
         zoo.zoo_path("zoo/hopper-random-std2")
+
+
+def test_a_variant_from_another_sac_run_takes_that_runs_first_medium_snapshot(behavior_run):
+    import shutil
+
+    zoo.select_policies("hopper")  # the recipe's medium: the run's 20k snapshot
+    other = zoo.behavior_run_dir("hopper", seed=1)
+    assert other.name == "hopper-s1"
+    shutil.copytree(behavior_run, other)
+    with open(other / "metrics.csv", "w") as handle:  # run 1 reaches the band at 40k
+        writer = csv.writer(handle)
+        writer.writerow(["step", "member", "eval_return", "eval_stochastic_return"])
+        for step, value in {10_000: 200.0, 20_000: 900.0, 30_000: 1100.0, 40_000: 1400.0,
+                            50_000: 2500.0}.items():
+            writer.writerow([step, 0, value, value])
+    assert zoo.zoo_unavailable("zoo/hopper-medium-sac1", 1500) is None
+    recipe = data.load("zoo/hopper-medium", size=1500, progress=False)
+    variant = data.load("zoo/hopper-medium-sac1", size=1500, progress=False)
+    assert zoo.zoo_path("zoo/hopper-medium-sac1", 1500).name == "hopper-medium-sac1-1500.hdf5"
+    with h5py.File(zoo.zoo_path("zoo/hopper-medium-sac1", 1500)) as handle:
+        assert handle["metadata/sac_seed"][()] == 1
+        assert handle["metadata/behavior_step"][()] == 40_000
+        assert "SAC run 1" in handle["metadata/recipe"][()].decode()
+    np.testing.assert_array_equal(recipe.observations[0], variant.observations[0])  # same seeds
+    assert not np.array_equal(recipe.actions, variant.actions)  # another policy
+    assert "zoo/hopper-medium-sac1" not in zoo.read_manifest().get("datasets", {})
+    # what cannot be made says why, in one line
+    assert "--seed 2" in zoo.zoo_unavailable("zoo/hopper-medium-sac2")
+    for bad, message in (("zoo/hopper-expert-sac1", "medium variant only"),
+                         ("zoo/hopper-medium-sac0", "the recipe's own SAC run")):
+        with pytest.raises(zoo.DatasetError, match=message):
+            zoo.zoo_path(bad)
+
+
+@pytest.mark.parametrize("variant", ["zoo/hopper-medium-std1.5", "zoo/hopper-medium-sac1"])
+def test_record_refuses_a_variant(variant, capsys):
+    from spot.cli import main
+
+    assert main(["datasets", "generate", variant, "--record", "--quiet"]) == 2
+    assert "a variant is not the zoo's recipe" in capsys.readouterr().err

@@ -84,28 +84,55 @@ def parse_zoo_id(dataset_id: str) -> tuple[str, str]:
     return match.group(1), match.group(2)
 
 
-# A variant of the recipe's medium or expert file, collected with the policy's std scaled
-# (zoo/walker2d-medium-std1.5): the fidelity issue's test of how the behaviour's spread
-# shapes a file. Made on first use like the recipe's files, never recorded in the manifest.
-_VARIANT_ID = re.compile(r"^(zoo/[a-z0-9]+-(?:medium|expert))-std(\d+(?:\.\d+)?)$")
+# A variant of the recipe's medium or expert file, never recorded in the manifest and made on
+# first use like the recipe's files: the fidelity issue's tests of what in a file makes it
+# what it is. ``-std<K>``: collected with the policy's std scaled by K
+# (zoo/walker2d-medium-std1.5), the behaviour's spread. ``-sac<S>`` (medium only): collected
+# from the first in-band snapshot of another SAC run of the recipe, seeded S
+# (zoo/walker2d-medium-sac1, trained by `spot datasets train-behavior walker2d --seed 1`): the
+# snapshot the file comes from.
+_VARIANT_ID = re.compile(r"^(zoo/[a-z0-9]+-(?:medium|expert))(?:-sac(\d+))?"
+                         r"(?:-std(\d+(?:\.\d+)?))?$")
+
+
+def _variant(dataset_id: str) -> tuple[str, float, int | None]:
+    match = _VARIANT_ID.match(dataset_id)
+    if match is None or match.group(2) is None and match.group(3) is None:
+        return dataset_id, 1.0, None
+    scale = 1.0 if match.group(3) is None else float(match.group(3))
+    if scale <= 0:
+        raise DatasetError(f"{dataset_id}: a std scale must be positive")
+    seed = None if match.group(2) is None else int(match.group(2))
+    if seed is not None and not match.group(1).endswith("-medium"):
+        raise DatasetError(f"{dataset_id}: another SAC run's snapshot (-sac<seed>) is a medium "
+                           "variant only")
+    if seed == BEHAVIOR_SEED:
+        raise DatasetError(f"{dataset_id}: seed {BEHAVIOR_SEED} is the recipe's own SAC run; "
+                           f"that file is {match.group(1)}")
+    return match.group(1), scale, seed
 
 
 def split_variant(dataset_id: str) -> tuple[str, float]:
     """(the recipe's id, the std scale): ('zoo/walker2d-medium', 1.5) for
     'zoo/walker2d-medium-std1.5', (dataset_id, 1.0) for a recipe id."""
-    match = _VARIANT_ID.match(dataset_id)
-    if match is None:
-        return dataset_id, 1.0
-    scale = float(match.group(2))
-    if scale <= 0:
-        raise DatasetError(f"{dataset_id}: a std scale must be positive")
-    return match.group(1), scale
+    recipe_id, scale, _ = _variant(dataset_id)
+    return recipe_id, scale
+
+
+def variant_sac_seed(dataset_id: str) -> int | None:
+    """The seed of the SAC run whose snapshot a ``-sac<seed>`` variant comes from."""
+    return _variant(dataset_id)[2]
+
+
+def is_variant(dataset_id: str) -> bool:
+    return _variant(dataset_id)[0] != dataset_id
 
 
 def zoo_path(dataset_id: str, size: int | None = None) -> Path:
-    recipe_id, std_scale = split_variant(dataset_id)
+    recipe_id, std_scale, sac_seed = _variant(dataset_id)
     family, level = parse_zoo_id(recipe_id)
-    suffix = ("" if std_scale == 1.0 else f"-std{std_scale:g}") + (
+    suffix = ("" if sac_seed is None else f"-sac{sac_seed}") + (
+        "" if std_scale == 1.0 else f"-std{std_scale:g}") + (
         "" if size in (None, FULL_SIZE) else f"-{size}")
     return zoo_dir() / "zoo" / f"{family}-{level}{suffix}.hdf5"
 
@@ -123,6 +150,12 @@ def zoo_unavailable(dataset_id: str, size: int | None = None) -> str | None:
     buffer once it holds the medium snapshot's step."""
     family, level = parse_zoo_id(split_variant(dataset_id)[0])
     if zoo_path(dataset_id, size).is_file() or level == "random":
+        return None
+    if (seed := variant_sac_seed(dataset_id)) is not None:
+        try:
+            other_run_medium_snapshot(family, seed)
+        except DatasetError as error:
+            return str(error)
         return None
     train = (f"spot datasets train-behavior {family}, then spot datasets select {family}")
     if level == "medium-replay":
@@ -160,29 +193,32 @@ BEHAVIOR_SEED = 0
 SNAPSHOT_EVERY = 10_000
 
 
-def behavior_run_config(family: str, steps: int | None = None) -> dict:
+def behavior_run_config(family: str, steps: int | None = None,
+                        seed: int = BEHAVIOR_SEED) -> dict:
     """The SAC run's config: ``steps`` (default: the recorded run's, else BEHAVIOR_STEPS) is a
-    budget, the buffer holds all of it, so a run extended to more steps is the same run."""
+    budget, the buffer holds all of it, so a run extended to more steps is the same run.
+    ``seed``: the recipe's run is BEHAVIOR_SEED's; another seed's is another run of it."""
     from spot.train import TrainConfig, resolve_config
 
-    steps = steps or _recorded_steps(family) or BEHAVIOR_STEPS[family]
+    steps = steps or _recorded_steps(family, seed) or BEHAVIOR_STEPS[family]
     return resolve_config(TrainConfig(
         algo="sac", env=family, online=True, steps=steps, random_steps=10_000,
-        buffer_capacity=steps, seed=BEHAVIOR_SEED, eval_every=SNAPSHOT_EVERY, eval_episodes=5,
+        buffer_capacity=steps, seed=seed, eval_every=SNAPSHOT_EVERY, eval_episodes=5,
         eval_stochastic=True, snapshot_every=SNAPSHOT_EVERY, checkpoint_every=50_000,
         log_every=SNAPSHOT_EVERY))
 
 
-def behavior_run_dir(family: str) -> Path:
-    return zoo_dir() / "behavior" / family
+def behavior_run_dir(family: str, seed: int = BEHAVIOR_SEED) -> Path:
+    return zoo_dir() / "behavior" / (family if seed == BEHAVIOR_SEED else f"{family}-s{seed}")
 
 
-def _recorded_steps(family: str) -> int | None:
-    path = behavior_run_dir(family) / "config.json"
+def _recorded_steps(family: str, seed: int = BEHAVIOR_SEED) -> int | None:
+    path = behavior_run_dir(family, seed) / "config.json"
     return json.loads(path.read_text())["train"]["steps"] if path.is_file() else None
 
 
-def train_behavior(family: str, steps: int | None = None, progress: bool = True) -> dict:
+def train_behavior(family: str, steps: int | None = None, progress: bool = True,
+                   seed: int = BEHAVIOR_SEED) -> dict:
     """Run (or resume) the SAC run of ``family``; its snapshots feed the zoo's datasets.
 
     ``steps`` more than the run was started with extends it (a finished run goes on from its
@@ -194,10 +230,10 @@ def train_behavior(family: str, steps: int | None = None, progress: bool = True)
     from spot.train import Trainer
 
     env_info(family)
-    run = RunDir(behavior_run_dir(family))
+    run = RunDir(behavior_run_dir(family, seed))
     with run.training():  # around the extension too: it rewrites the run's config
-        recorded = _recorded_steps(family)
-        config = behavior_run_config(family, steps or recorded)
+        recorded = _recorded_steps(family, seed)
+        config = behavior_run_config(family, steps or recorded, seed)
         if recorded is not None and config["train"]["steps"] != recorded:
             _extend(run, family, config, recorded)
         # A resume checkpoint at every snapshot (the config's 50k names the runs made before):
@@ -430,13 +466,29 @@ def policy_path(family: str, level: str) -> Path:
     return ASSETS / "policies" / f"{family}-{level}.pt"
 
 
-def _behavior_metrics(family: str) -> list[dict]:
-    path = behavior_run_dir(family) / "metrics.csv"
+def _behavior_metrics(family: str, seed: int = BEHAVIOR_SEED) -> list[dict]:
+    path = behavior_run_dir(family, seed) / "metrics.csv"
     if not path.is_file():
+        option = "" if seed == BEHAVIOR_SEED else f" --seed {seed}"
         raise DatasetError(f"{family}: no SAC behaviour run at {path.parent} "
-                           f"(run: spot datasets train-behavior {family})")
+                           f"(run: spot datasets train-behavior {family}{option})")
     with open(path) as handle:
         return [row for row in csv.DictReader(handle) if row.get("eval_stochastic_return")]
+
+
+def other_run_medium_snapshot(family: str, seed: int) -> tuple[int, Path]:
+    """(step, path) of the first snapshot of SAC run ``seed`` whose 5-episode stochastic return
+    lies in the medium band: the recipe's medium selection, on another run."""
+    low, high = MEDIUM_BAND[family]
+    rows = _behavior_metrics(family, seed)
+    in_band = next((r for r in rows if low <= float(r["eval_stochastic_return"]) <= high), None)
+    if in_band is None:
+        done = int(rows[-1]["step"]) if rows else 0
+        raise DatasetError(f"zoo/{family}-medium-sac{seed}: SAC run {seed} has no snapshot in "
+                           f"the medium band {low:g}-{high:g} in its {done:,} steps yet (train "
+                           f"on: spot datasets train-behavior {family} --seed {seed} --steps N)")
+    step = int(in_band["step"])
+    return step, behavior_run_dir(family, seed) / "snapshots" / f"step_{step:08d}.pt"
 
 
 # The expert snapshot: the best few by their 5-episode training evaluation, evaluated again
@@ -767,7 +819,7 @@ def _medium_expert(family: str, size: int | None, progress: bool) -> tuple[dict,
 def generate(dataset_id: str, size: int | None = None, progress: bool = True) -> Path:
     """Generate zoo dataset ``dataset_id`` (``size`` rows; 1M by default) into the cache;
     a variant id (`split_variant`) collects with the policy's std scaled."""
-    recipe_id, std_scale = split_variant(dataset_id)
+    recipe_id, std_scale, sac_seed = _variant(dataset_id)
     family, level = parse_zoo_id(recipe_id)
     if size is not None and size < 2:
         raise DatasetError(f"{dataset_id}: size must be at least 2, got {size}")
@@ -779,15 +831,21 @@ def generate(dataset_id: str, size: int | None = None, progress: bool = True) ->
                           LEVEL_SEEDS[level], progress, dataset_id)
         recipe = "uniform random policy"
     elif level in ("medium", "expert"):
-        path = _require_policy(dataset_id, family, level)
+        if sac_seed is None:
+            path = _require_policy(dataset_id, family, level)
+            step = read_manifest()["envs"][family]["policies"][level]["step"]
+        else:
+            step, path = other_run_medium_snapshot(family, sac_seed)
         arrays = _collect(family, SnapshotPolicy(path, family, std_scale), rows,
                           LEVEL_SEEDS[level], progress, dataset_id)
         recipe = f"stochastic rollouts of the SAC {level} snapshot"
+        if sac_seed is not None:
+            recipe += f" of SAC run {sac_seed} (another run of the recipe), at step {step:,}"
+            extra = {"sac_seed": sac_seed}
         if std_scale != 1.0:
             recipe += f", its std multiplied by {std_scale:g}"
-            extra = {"std_scale": std_scale}
-        extra |= {"behavior_step": read_manifest()["envs"][family]["policies"][level]["step"],
-                  "policy_sha256": _file_sha(path)}
+            extra |= {"std_scale": std_scale}
+        extra |= {"behavior_step": step, "policy_sha256": _file_sha(path)}
     elif level == "medium-replay":
         arrays, extra = _medium_replay(dataset_id, family, size, progress)
         recipe = "replay buffer of the SAC run up to the medium snapshot"
