@@ -144,16 +144,20 @@ def fisher_p(x1: int, n1: int, x2: int, n2: int) -> float:
 
 def collect(check: FidelityCheck, behavior: float, horizon: int) -> pd.DataFrame:
     """One row per (side, seed): what its run directory holds up to step ``horizon``;
-    ``complete`` when it reached it."""
+    ``complete`` when it reached it, or was stopped as diverged before it (the suite's
+    trainer stops a run whose mean Q passes its divergence threshold; such a run has
+    collapsed, and its last evaluations are its scores)."""
     rows = []
     for side, seed in itertools.product(SIDES, check.seeds):
         path = check.run_dir(side, seed)
         evals = evaluations(path)
-        row = {"side": side, "seed": seed, "run": path.name, "complete": False, "steps": 0}
+        row = {"side": side, "seed": seed, "run": path.name, "complete": False, "steps": 0,
+               "diverged_at": _diverged_at(path)}
         if evals is not None:
             evals = evals[evals["step"] <= horizon]
         if evals is not None and len(evals):
-            row["complete"] = bool(evals["step"].iloc[-1] >= horizon)
+            stopped = row["diverged_at"] is not None and row["diverged_at"] <= horizon
+            row["complete"] = bool(evals["step"].iloc[-1] >= horizon or stopped)
             last10 = evals["eval_score"].iloc[-10:]
             row |= {"steps": int(evals["step"].iloc[-1]), "last10_score": last10.mean(),
                     "final_score": evals["eval_score"].iloc[-1],
@@ -165,6 +169,14 @@ def collect(check: FidelityCheck, behavior: float, horizon: int) -> pd.DataFrame
                     row[f"max_{key}"] = evals[key].max()
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _diverged_at(path: Path) -> int | None:
+    """The step a finished run was stopped at as diverged, if it was (``result.json``)."""
+    result = RunDir(path).result()
+    if not result or "members" not in result or not result["members"][0].get("diverged"):
+        return None
+    return int(result["members"][0]["diverged_at"])
 
 
 def compare(frame: pd.DataFrame, steps: int, eval_every: int) -> dict:
@@ -303,7 +315,8 @@ def build_report(check: FidelityCheck, out: Path, horizon: int | None = None) ->
     trained = frame[frame["steps"] > 0]
     untrained = [f"{r.side} seed {r.seed}" for r in frame.itertuples() if r.steps == 0]
     table = trained.assign(
-        steps=trained["steps"].map(_fmt),
+        steps=[_fmt(r.steps) + ("" if pd.isna(r.diverged_at) or r.diverged_at > horizon
+                                else " (stopped: diverged)") for r in trained.itertuples()],
         collapse_step=trained.get("collapse_step", pd.Series(dtype=object)).map(
             lambda v: "never" if v is None or pd.isna(v) else f"{int(v):,}"))
     columns = {"side": "side", "seed": "seed", "steps": "steps", "last10_score": "last 10",
@@ -316,6 +329,8 @@ def build_report(check: FidelityCheck, out: Path, horizon: int | None = None) ->
         if key in table:
             table[key] = table[key].map(lambda v, places=places: _fmt(v, places))
     table = table[[c for c in columns if c in table]].rename(columns=columns)
+    stopped = [f"{r.side} seed {r.seed} at step {int(r.diverged_at):,}"
+               for r in frame.itertuples() if pd.notna(r.diverged_at) and r.diverged_at <= horizon]
     machines, commits = set(), set()
     for side, seed in itertools.product(SIDES, check.seeds):
         run = RunDir(check.run_dir(side, seed))
@@ -351,6 +366,11 @@ def build_report(check: FidelityCheck, out: Path, horizon: int | None = None) ->
         f"{COLLAPSE_BELOW:.0%} of it ({COLLAPSE_BELOW * behavior:.1f}) "
         f"{COLLAPSE_EVALUATIONS} evaluations in a row (or at every evaluation left before "
         "the horizon)",
+        *([f"- Stopped as diverged: {', '.join(stopped)}. The suite's trainer stops a run "
+           f"whose mean Q1 on the batch's data pairs passes its divergence threshold (1e6 for "
+           f"TD3+BC); such a run counts as complete, collapsed at its collapse step, its last "
+           f"evaluations its scores. The conventional code has no such stop and trains on."]
+          if stopped else []),
         f"- Machines: {'; '.join(sorted(machines))}; commits: {', '.join(sorted(commits))}",
         "",
         "## Result",

@@ -192,19 +192,29 @@ terminal (the walker fell) rather than at the 1000-step limit; D4RL's file does 
 count, but its 1,191 episodes in 1M rows (840 rows an episode, against the zoo's 976) mean that
 a sizeable share of its episodes end early.
 
-What differs, measured: the zoo's walker2d-medium is a narrow dataset beside D4RL's. Its
-policy (the SAC snapshot at step 180,000) walks one gait: return std 360 against D4RL's 1,095,
-5% of episodes ending in a fall, no episode above 3,024 (D4RL's reach 4,227). Its actions are
-not saturated (3% of components beyond 0.99 in magnitude) and its policy's entropy is at
-SAC's target (mean log-probability 5.2 for 6 dimensions). What was tested: the same snapshot
-collected with its std multiplied by 1.5 (`zoo/walker2d-medium-std1.5`: 22% falls, return std
-622) collapsed TD3+BC in 1 of its 2 runs (seed 0, from step 70,000, with Q1 on the probe
-pairs at 230-250 when it fell, as on the recipe's file; seed 1 held to 100k), against 3 of 5
-on the recipe's file. So widening the behaviour's actions and falls does not, on this
-evidence, remove the collapse; the gaits
-it covers (no fast episode), the v5 model (both feet with friction 1.9, where D4RL's v2 model
-had 0.9 on one) and the stage of the SAC run the snapshot comes from are the suspects left,
-each to be tested by changing it alone."""
+What the check found: TD3+BC as the authors' code is written collapses on the zoo's
+walker2d-medium too. By 200k steps all 5 conventional runs had collapsed (at 105k to 135k
+steps; the suite's at 80k to 150k; permutation p = 0.42), their critics overestimating
+without bound (Q1 on the probe pairs reached 460 to 1.0e7, against the behaviour's own
+discounted value of about 290, a Monte Carlo estimate over the file). So the collapse is
+the file's, with TD3+BC's alpha of 2.5, not the suite's trainer's. On D4RL's
+walker2d-medium-v2, TD3+BC's published runs hold at 83.7 ± 2.1 over 1M steps.
+
+What differs, measured: beside D4RL's, the zoo's file is a narrow, slow dataset. Its policy
+(the SAC snapshot at step 180,000) walks one gait:
+- 2.82 reward a row, against about 3.40 for D4RL's (1,191 episodes x 2,852 over 1M rows);
+- return std 360 against 1,095;
+- 5% of episodes ending in a fall;
+- no episode above 3,024, where D4RL's reach 4,227.
+Its actions are not saturated (3% of components beyond 0.99 in magnitude), and its policy's
+entropy is at SAC's target (mean log-probability 5.2 for 6 dimensions). What was tested:
+widening the behaviour alone (the same snapshot collected with its std times 1.5: 22% falls,
+return std 622) did not remove the collapse (1 of 2 runs by 100k).
+
+Not yet tested, each changing one thing: a medium file from another SAC run of the recipe
+(`zoo/walker2d-medium-sac1`, made once `spot datasets train-behavior walker2d --seed 1` has
+reached the band), and the v2 model's friction. A stronger constraint holds on this very file:
+SPOT with lambda 1.0 scored 63.1 ± 1.1 over 100k steps (`reports/spot_lambda/quick/`)."""
 
 
 def _two_runs(manifest: dict) -> str:
