@@ -120,6 +120,22 @@ def test_check_fidelity_pauses_resumes_and_reports(tiny, tmp_path):
     report = (tmp_path / "report" / "report.md").read_text()
     assert "conventional" in report and "too few seeds" in report
     assert (tmp_path / "report" / "curves.png").stat().st_size > 0
+    # A run the suite's trainer stopped as diverged before the horizon counts as complete
+    # (collapsed, its last evaluations its scores) and is named; it is not left out.
+    run = fidelity.RunDir(check.run_dir("suite", 1))
+    result = json.loads(run.result_path.read_text())
+    result["members"][0] |= {"diverged": True, "diverged_at": 100}
+    run.result_path.write_text(json.dumps(result))
+    rows = run.metrics_path.read_text().splitlines()
+    run.metrics_path.write_text("\n".join(r for r in rows if not r.startswith("200,")) + "\n")
+    assert main(["check-fidelity", *tiny, "--report-only"]) == 0
+    summary = json.loads((tmp_path / "report" / "summary.json").read_text())
+    stopped = next(r for r in summary["runs"] if (r["side"], r["seed"]) == ("suite", 1))
+    assert stopped["complete"] and stopped["steps"] == 100
+    assert summary["stats"]["n"] == [2, 2]
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "Stopped as diverged: suite seed 1 at step 100" in report
+    assert "(stopped: diverged)" in report
 
 
 def test_a_bad_stop_or_horizon_is_one_line(tiny, capsys):
