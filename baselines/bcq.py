@@ -29,20 +29,22 @@ from torch import Tensor
 from baselines.common import (
     Perturbation,
     SamplingAgent,
+    VAESettings,
+    actor_step,
     argmax_q1,
     check_common,
     max_over_samples,
     repeat_states,
 )
 from spot.agents import Batch, register
-from spot.behavior import VAE, BehaviorConfig, fit_on_dataset
+from spot.behavior import VAE, fit_on_dataset
 from spot.config import check_at_least, check_positive
 from spot.nets import Critics, adam, soft_update
 from spot.td3 import regress_critics
 
 
 @dataclass
-class BCQConfig:
+class BCQConfig(VAESettings):
     phi: float = 0.05  # the perturbation's bound, times max_action
     lmbda: float = 0.75  # soft clipped double Q
     target_samples: int = 10  # decoded actions per next state in the backup
@@ -67,11 +69,6 @@ class BCQConfig:
         check_at_least(0, phi=self.phi)
         check_at_least(1, target_samples=self.target_samples, eval_samples=self.eval_samples)
         check_positive(actor_lr=self.actor_lr, latent_clip=self.latent_clip)
-
-    @property
-    def behavior(self) -> BehaviorConfig:
-        return BehaviorConfig("vae", self.behavior_hidden, self.behavior_steps,
-                              self.behavior_lr, self.behavior_batch_size, self.beta)
 
 
 @register("bcq")
@@ -130,14 +127,11 @@ class BCQ(SamplingAgent):
 
         with torch.no_grad():
             sampled = self.vae.sample(batch.observations, 1, c.latent_clip)[:, :, 0]
-        q = self.critic.q1(batch.observations, self.actor(batch.observations, sampled))
-        actor_loss = -q.mean(dim=1)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.sum().backward(inputs=list(self.actor.parameters()))
-        self.actor_optimizer.step()
+        actor_loss = actor_step(self.actor, self.critic, self.actor_optimizer,
+                                batch.observations, self.actor(batch.observations, sampled))
         soft_update(self.critic_target, self.critic, c.tau)
         soft_update(self.actor_target, self.actor, c.tau)
-        return metrics | {"actor_loss": actor_loss.detach()}
+        return metrics | {"actor_loss": actor_loss}
 
     @torch.no_grad()
     def act(self, observations: Tensor) -> Tensor:

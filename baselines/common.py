@@ -16,6 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from spot.agents import CheckpointedAgent
+from spot.behavior import BehaviorConfig
 from spot.config import check_at_least, check_positive, check_unit
 from spot.nets import MemberMLP
 
@@ -48,6 +49,27 @@ def argmax_q1(critic: nn.Module, states: Tensor, actions: Tensor, n: int) -> Ten
     candidates = actions.view(members, -1, n, actions.shape[-1])
     index = best[:, :, None, None].expand(-1, -1, 1, actions.shape[-1])
     return candidates.gather(2, index).squeeze(2)
+
+
+def actor_step(actor: nn.Module, critic: nn.Module, optimizer: torch.optim.Optimizer,
+               observations: Tensor, actions: Tensor) -> Tensor:
+    """One DPG step of ``actor`` on -mean Q1(s, a), ``actions`` its differentiable output
+    (BCQ's perturbed samples, PLAS's decoded latents); the loss per member (K,)."""
+    loss = -critic.q1(observations, actions).mean(dim=1)
+    optimizer.zero_grad(set_to_none=True)
+    loss.sum().backward(inputs=list(actor.parameters()))
+    optimizer.step()
+    return loss.detach()
+
+
+class VAESettings:
+    """The ``behavior`` of a config with BCQ's VAE settings (``behavior_hidden``, ``_lr``,
+    ``_steps``, ``_batch_size``, ``beta``), as `spot.behavior` takes them."""
+
+    @property
+    def behavior(self) -> BehaviorConfig:
+        return BehaviorConfig("vae", self.behavior_hidden, self.behavior_steps,
+                              self.behavior_lr, self.behavior_batch_size, self.beta)
 
 
 class Perturbation(nn.Module):

@@ -35,20 +35,21 @@ from torch import Tensor
 
 from baselines.common import (
     SamplingAgent,
+    VAESettings,
     argmax_q1,
     check_common,
     max_over_samples,
     repeat_states,
 )
 from spot.agents import Batch, register
-from spot.behavior import VAE, BehaviorConfig, fit_on_dataset
+from spot.behavior import VAE, fit_on_dataset
 from spot.config import check_at_least, check_positive
 from spot.nets import Critics, adam, soft_update
 from spot.td3 import regress_critics
 
 
 @dataclass
-class EMaQConfig:
+class EMaQConfig(VAESettings):
     samples: int = 10  # N, the constraint knob
     eval_samples: int | None = None  # candidates when acting; None: N
     lmbda: float = 0.75  # soft clipped double Q
@@ -72,11 +73,6 @@ class EMaQConfig:
             check_at_least(1, eval_samples=self.eval_samples)
         check_positive(latent_clip=self.latent_clip)
 
-    @property
-    def behavior(self) -> BehaviorConfig:
-        return BehaviorConfig("vae", self.behavior_hidden, self.behavior_steps,
-                              self.behavior_lr, self.behavior_batch_size, self.beta)
-
 
 @register("emaq")
 class EMaQ(SamplingAgent):
@@ -98,7 +94,6 @@ class EMaQ(SamplingAgent):
         c = self.config
         fit_on_dataset(self.vae, dataset, normalizer, c.behavior, c.normalize_states, seeds,
                        progress)
-        self.vae.requires_grad_(False)
 
     def samples_of(self, observations: Tensor, n: int,
                    generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:

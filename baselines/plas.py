@@ -29,18 +29,20 @@ from torch import Tensor, nn
 
 from baselines.common import (
     Perturbation,
+    VAESettings,
+    actor_step,
     check_common,
     soft_clipped,
 )
 from spot.agents import Batch, CheckpointedAgent, register
-from spot.behavior import VAE, BehaviorConfig, fit_on_dataset
+from spot.behavior import VAE, fit_on_dataset
 from spot.config import check_at_least, check_positive
 from spot.nets import Critics, DeterministicActor, adam, soft_update
 from spot.td3 import regress_critics
 
 
 @dataclass
-class PLASConfig:
+class PLASConfig(VAESettings):
     max_latent_action: float = 2.0  # the latent policy's bound, the constraint knob
     phi: float = 0.0  # PLAS-P's perturbation bound (not times max_action); 0: PLAS
     lmbda: float = 0.75  # soft clipped double Q
@@ -61,11 +63,6 @@ class PLASConfig:
         check_common(self)
         check_positive(max_latent_action=self.max_latent_action, actor_lr=self.actor_lr)
         check_at_least(0, phi=self.phi)
-
-    @property
-    def behavior(self) -> BehaviorConfig:
-        return BehaviorConfig("vae", self.behavior_hidden, self.behavior_steps,
-                              self.behavior_lr, self.behavior_batch_size, self.beta)
 
 
 class LatentPolicy(nn.Module):
@@ -110,7 +107,6 @@ class PLAS(CheckpointedAgent):
         c = self.config
         fit_on_dataset(self.vae, dataset, normalizer, c.behavior, c.normalize_states, seeds,
                        progress)
-        self.vae.requires_grad_(False)
 
     def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
         c = self.config
@@ -121,14 +117,11 @@ class PLAS(CheckpointedAgent):
             target = batch.rewards + c.discount * batch.not_dones * next_q
         metrics = regress_critics(self.critic, self.critic_optimizer, batch, target)
 
-        q = self.critic.q1(batch.observations, self.actor(batch.observations, self.vae))
-        actor_loss = -q.mean(dim=1)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.sum().backward(inputs=list(self.actor.parameters()))
-        self.actor_optimizer.step()
+        actor_loss = actor_step(self.actor, self.critic, self.actor_optimizer,
+                                batch.observations, self.actor(batch.observations, self.vae))
         soft_update(self.critic_target, self.critic, c.tau)
         soft_update(self.actor_target, self.actor, c.tau)
-        return metrics | {"actor_loss": actor_loss.detach()}
+        return metrics | {"actor_loss": actor_loss}
 
     @torch.no_grad()
     def act(self, observations: Tensor) -> Tensor:
