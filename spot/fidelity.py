@@ -99,7 +99,7 @@ def evaluations(path: Path) -> pd.DataFrame | None:
     metrics = RunDir(path).metrics_path
     if not metrics.is_file():
         return None
-    frame = pd.read_csv(metrics)
+    frame = pd.read_csv(metrics, float_precision="round_trip")
     return frame[frame["eval_score"].notna()].reset_index(drop=True)
 
 
@@ -294,6 +294,32 @@ def verdict(stats: dict) -> str:
                "**different at the 5% level**: see the table for which measure."))
 
 
+def _bootstrap_rows(check: FidelityCheck, frame: pd.DataFrame) -> list[str]:
+    """The last-10 score's IQM per side and the probability of improvement, with rliable's
+    bootstrap intervals (spot.report.stats), as rows of the result table."""
+    from spot.report import stats as across
+
+    done = frame[frame["complete"]]
+    cells = pd.DataFrame({"dataset": check.dataset, "method": done["side"],
+                          "seed": done["seed"], "status": "finished",
+                          "score": done["last10_score"], "reason": None})
+    # The sides may have different numbers of complete runs: each is its own matrix.
+    result = {side: across.aggregate(cells[cells["method"] == side], [(side, side)],
+                                     [check.dataset]) for side in SIDES}
+    if any(r.empty for r in result.values()):
+        return []
+    iqm = [r.estimates.set_index("statistic").loc["IQM"] for r in result.values()]
+    suite, other = (across.score_matrices(cells, [(side, side)], [check.dataset])[0][side]
+                    for side in SIDES)
+    point, low, high = across.pair_improvement(suite, other)
+    return [f"| IQM of the last-10 scores [95% stratified-bootstrap CI] | {iqm[0].point:.1f} "
+            f"[{iqm[0].low:.1f}, {iqm[0].high:.1f}] | {iqm[1].point:.1f} [{iqm[1].low:.1f}, "
+            f"{iqm[1].high:.1f}] | (rliable, {across.REPS:,} resamples, seed {across.SEED}) |",
+            f"| probability that a suite run's last-10 score beats a conventional run's "
+            f"[95% CI] | {point:.2f} [{low:.2f}, {high:.2f}] | | 0.5: no "
+            f"difference |"]
+
+
 def build_report(check: FidelityCheck, out: Path, horizon: int | None = None) -> Path:
     """``report.md``, ``curves.png`` and ``summary.json`` from the run directories alone."""
     from spot import data
@@ -390,6 +416,7 @@ def build_report(check: FidelityCheck, out: Path, horizon: int | None = None) ->
             f"{stats['collapsed'][1]} of {n[1]} | {stats['collapsed_p']:.3f} (Fisher) |",
             f"| collapse step (never: {horizon + check.eval_every:,}) | | | "
             f"{stats['collapse_p']:.3f} (permutation) |",
+            *_bootstrap_rows(check, frame),
             "",
         ]
     lines += ["## Runs", "", table.to_markdown(index=False), ""]

@@ -164,7 +164,7 @@ def evaluation_scores(run_dir: Path, member: int | None = None) -> pd.Series | N
 def _evaluations(path: str, mtime_ns: int, size: int) -> pd.DataFrame:
     """The evaluation rows of one metrics.csv (read once per version of the file: the
     report's progress notes and its curves both need them)."""
-    frame = pd.read_csv(path)
+    frame = pd.read_csv(path, float_precision="round_trip")
     if "eval_score" not in frame:
         return pd.DataFrame(columns=["step", "member", "eval_score"])
     return frame.dropna(subset=["eval_score"])[["step", "member", "eval_score"]]
@@ -425,6 +425,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     late = late_table(spec, frame)
     figure = bar_figure(spec, summary, out / "figure.png") if spec.figure == "bars" else None
     curves = curve_figure(spec, frame, out / "curves.png")
+    across = _across_rows(spec, frame, out)
     distinct = _distinct_runs(frame)
     skipped = distinct["status"] == "skipped"
     counts = [f"{n} {status}"
@@ -477,6 +478,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "curves": curves,
         "curves_caption": "Evaluation score during training: mean over seeds (line), the "
                           "range of the seeds (band), the data's behaviour level (dashed)",
+        **across,
         "problems": problems, "other_data": _other_data(frame),
         "paper_file": spec.paper.get("file"),
         "command": f"spot report {spec.name} --profile {profile.name}"
@@ -490,3 +492,44 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                ((figure, "figure_caption"), (curves, "curves_caption")) if name]
     write_pdf(out / "report.pdf", context, table, figures, late)
     return out
+
+
+def _across_rows(spec: Spec, frame: pd.DataFrame, out: Path) -> dict:
+    """The report's statistics across rows (spot.report.stats), as template context; the
+    figure of the aggregates written beside the report (removed when there is none)."""
+    from importlib.metadata import version
+
+    from spot.report import stats
+
+    result = stats.aggregate(frame, [(m.key, m.label) for m in spec.methods], spec.datasets)
+    path = out / "aggregates.png"
+    path.unlink(missing_ok=True)
+    if result.empty:
+        return {"stats": None, "stats_left_out": result.left_out}
+    seeds = f"{result.seeds} seed{'' if result.seeds == 1 else 's'}"
+    return {
+        "stats": True,
+        "stats_note": f"Over the {len(result.rows)} row{'' if len(result.rows) == 1 else 's'} "
+                      f"where every method's runs all finished ({seeds} each): the "
+                      f"interquartile mean (IQM, the mean of the middle half of all runs' "
+                      f"scores) and the mean of the rows' means, each with a 95% "
+                      f"stratified-bootstrap confidence interval (runs resampled within each "
+                      f"row, {stats.REPS:,} resamples, seed {stats.SEED}), computed with "
+                      f"rliable {version('rliable')}. Rows left out (listed below) are those "
+                      f"where some run diverged, failed or did not finish: leaving them out "
+                      f"flatters the methods that diverge there.",
+        "stats_table": stats.estimates_table(result).to_markdown(),
+        "improvement_note": "Probability of improvement: the chance that a run of the row's "
+                            "method scores higher than a run of the column's on the same row "
+                            "(Mann-Whitney, ties a half), averaged over rows, with its 95% "
+                            "interval.",
+        "improvement_table": (stats.improvement_table(result).to_markdown()
+                              if result.improvement is not None else ""),
+        "stats_figure": stats.figure(result, path),
+        "stats_caption": "IQM and mean with their 95% intervals (bars; the point in black), "
+                         "and the performance profiles: the fraction of all runs scoring "
+                         "above each threshold, with 95% bands",
+        "stats_conclusion": stats.conclusion(result),
+        "stats_left_out": result.left_out,
+        "stats_tables": result, "out": out,
+    }

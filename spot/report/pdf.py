@@ -32,6 +32,37 @@ def _grid(table: pd.DataFrame, style) -> Table:
     return grid
 
 
+def _figure(path: Path, caption: str, small) -> list:
+    image = Image(str(path))
+    scale = min(1.0, 24 * cm / image.drawWidth, 17 * cm / image.drawHeight)
+    image.drawWidth, image.drawHeight = image.drawWidth * scale, image.drawHeight * scale
+    return [image, Paragraph(_inline(caption), small), Spacer(1, 6)]
+
+
+def _across_rows(context: dict, styles, small) -> list:
+    """The statistics across rows, as report.md has them."""
+    from spot.report import stats
+
+    story = []
+    result = context.get("stats_tables")
+    if context.get("stats"):
+        story += [Spacer(1, 6), Paragraph("Across rows", styles["Heading3"]),
+                  Paragraph(_inline(context["stats_note"]), small), Spacer(1, 4),
+                  _grid(stats.estimates_table(result), small), Spacer(1, 6)]
+        if result.improvement is not None:
+            story += [Paragraph(_inline(context["improvement_note"]), small), Spacer(1, 4),
+                      _grid(stats.improvement_table(result), small), Spacer(1, 6)]
+        story += _figure(context["out"] / context["stats_figure"], context["stats_caption"],
+                         small)
+        story += [Paragraph(_inline(context["stats_conclusion"]), small)]
+    if context.get("stats_left_out"):
+        story += [Spacer(1, 4), Paragraph(_inline(
+            "Left out of the statistics across rows:" if context.get("stats") else
+            "No statistics across rows: no row has every method's runs finished:"), small)]
+        story += [Paragraph(_inline(f"- {line}"), small) for line in context["stats_left_out"]]
+    return story
+
+
 def write_pdf(path: Path, context: dict, table: pd.DataFrame,
               figures: list[tuple[Path, str]], late: pd.DataFrame | None = None) -> None:
     styles = getSampleStyleSheet()
@@ -64,10 +95,8 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
         story += [Paragraph(_inline(context["late_note"]), small), Spacer(1, 4),
                   _grid(late, small), Spacer(1, 8)]
     for figure, caption in figures:
-        image = Image(str(figure))
-        scale = min(1.0, 24 * cm / image.drawWidth, 17 * cm / image.drawHeight)
-        image.drawWidth, image.drawHeight = image.drawWidth * scale, image.drawHeight * scale
-        story += [image, Paragraph(_inline(caption), small), Spacer(1, 6)]
+        story += _figure(figure, caption, small)
+    story += _across_rows(context, styles, small)
     if context["problems"]:
         story += [Spacer(1, 6), Paragraph("Runs that did not finish", styles["Heading3"])]
         story += [Paragraph(_inline(line), small) for line in context["problems"]]
