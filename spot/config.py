@@ -45,7 +45,7 @@ def config_from_dict(cls, values: dict[str, Any], where: str = "config"):
     kwargs = {}
     for key, value in values.items():
         if key not in fields:
-            raise SpotError(f"{where}: unknown key '{key}'; known keys: {', '.join(fields)}")
+            raise SpotError(f"{where}: unknown key {key!r}; known keys: {', '.join(fields)}")
         kwargs[key] = _coerce(value, hints[key], f"{where}: key '{key}'")
     try:
         return cls(**kwargs)
@@ -67,7 +67,11 @@ def _coerce(value, hint, where: str):
         item = typing.get_args(hint)[0]
         return tuple(_coerce(v, item, where) for v in value)
     if hint is float and isinstance(value, int | float) and not isinstance(value, bool):
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer past float's range
+            raise SpotError(f"{where} must be float, got an integer of {len(str(abs(value)))} "
+                            "digits, past float's range") from None
     if hint is int and isinstance(value, int) and not isinstance(value, bool):
         return value
     if hint in (bool, str) and isinstance(value, hint):

@@ -194,7 +194,7 @@ class Cell:
 def _check(values: dict, allowed: dict, where: str) -> None:
     for key, value in values.items():
         if key not in allowed:
-            raise SpotError(f"{where}: unknown key '{key}'; allowed: {', '.join(allowed)}")
+            raise SpotError(f"{where}: unknown key {key!r}; allowed: {', '.join(allowed)}")
         types = allowed[key] if isinstance(allowed[key], tuple) else (allowed[key],)
         if not isinstance(value, types) or isinstance(value, bool) and int in types:
             names = " or ".join(t.__name__ for t in types)
@@ -217,7 +217,8 @@ def load_spec(name: str) -> Spec:
     path = spec_path(name)
     try:
         raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
+    # ValueError: not UTF-8, or an int past Python's digit limit; RecursionError: too deep
+    except (yaml.YAMLError, ValueError, RecursionError) as error:
         raise SpotError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
     if not isinstance(raw, dict):
         raise SpotError(f"{path}: a spec is a mapping of keys")
@@ -239,24 +240,24 @@ def load_spec(name: str) -> Spec:
                 raise SpotError(f"{where}: missing key '{key}'")
         for dataset, values in method.get("per_dataset", {}).items():
             if dataset not in raw["datasets"]:
-                raise SpotError(f"{where}: per_dataset names '{dataset}', not a dataset of the "
+                raise SpotError(f"{where}: per_dataset names {dataset!r}, not a dataset of the "
                                 "spec")
             if not isinstance(values, dict):
                 raise SpotError(f"{where}: per_dataset.{dataset} must be a mapping")
         if any(m.key == method["key"] for m in methods):
-            raise SpotError(f"{where}: method key '{method['key']}' is used twice")
+            raise SpotError(f"{where}: method key {method['key']!r} is used twice")
         method = Method(**{"label": method["key"]} | method)
         if any(m.label == method.label for m in methods):  # a report's column per label
-            raise SpotError(f"{where}: label '{method.label}' is used twice")
+            raise SpotError(f"{where}: label {method.label!r} is used twice")
         methods.append(method)
     if raw.get("figure") is not None and raw["figure"] not in FIGURES:
-        raise SpotError(f"{path}: unknown figure '{raw['figure']}'; allowed: "
+        raise SpotError(f"{path}: unknown figure {raw['figure']!r}; allowed: "
                         f"{', '.join(FIGURES)}")
     profiles = {}
     for name_, profile in raw["profiles"].items():
         where = f"{path}: profiles.{name_}"
         if name_ not in PROFILES:
-            raise SpotError(f"{path}: unknown profile '{name_}'; allowed: {', '.join(PROFILES)}")
+            raise SpotError(f"{path}: unknown profile {name_!r}; allowed: {', '.join(PROFILES)}")
         if not isinstance(profile, dict):
             raise SpotError(f"{where} must be a mapping, got {profile!r}")
         _check(profile, PROFILE_KEYS, where)
@@ -266,7 +267,7 @@ def load_spec(name: str) -> Spec:
         _check_profile_values(profile, where)
         for family, values in profile.get("families", {}).items():
             if family not in FAMILIES:
-                raise SpotError(f"{where}: unknown family '{family}' in families; allowed: "
+                raise SpotError(f"{where}: unknown family {family!r} in families; allowed: "
                                 f"{', '.join(FAMILIES)}")
             if not isinstance(values, dict):
                 raise SpotError(f"{where}: families.{family} must be a mapping")
@@ -279,7 +280,7 @@ def load_spec(name: str) -> Spec:
     _check(raw.get("regression", {}), REGRESSION_KEYS, f"{path}: regression")
     for dataset, values in raw.get("hyperparameters", {}).items():
         if dataset not in raw["datasets"]:
-            raise SpotError(f"{path}: hyperparameters for '{dataset}', not a dataset of the spec")
+            raise SpotError(f"{path}: hyperparameters for {dataset!r}, not a dataset of the spec")
         if not isinstance(values, dict):
             raise SpotError(f"{path}: hyperparameters.{dataset} must be a mapping")
     spec = Spec(**{k: v for k, v in raw.items() if k not in ("methods", "profiles")},
@@ -302,7 +303,7 @@ def _check_datasets(datasets: list, where: str) -> None:
             raise SpotError(f"{where}: {error}") from None
     repeated = next((d for i, d in enumerate(datasets) if d in datasets[:i]), None)
     if repeated is not None:
-        raise SpotError(f"{where}: datasets names '{repeated}' twice")
+        raise SpotError(f"{where}: datasets names {repeated!r} twice")
 
 
 def _check_profile_values(profile: dict, where: str) -> None:
@@ -319,12 +320,17 @@ def _check_profile_values(profile: dict, where: str) -> None:
         names = [name for _, name, _, _ in string.Formatter().parse(profile["data"])
                  if name is not None]
     except ValueError as error:
-        raise SpotError(f"{where}: data '{profile['data']}' is not a valid pattern "
+        raise SpotError(f"{where}: data {profile['data']!r} is not a valid pattern "
                         f"({error})") from None
     unknown = [n for n in names if n not in PLACEHOLDERS]
     if unknown:
-        raise SpotError(f"{where}: data '{profile['data']}' names {{{unknown[0]}}}; a data "
+        raise SpotError(f"{where}: data {profile['data']!r} names {{{unknown[0]}}}; a data "
                         f"pattern may name {', '.join('{' + p + '}' for p in PLACEHOLDERS)}")
+    try:  # what parsing lets through: {env!x}, {env:d}, {env:{x}}
+        profile["data"].format(env="hopper", level="medium")
+    except (ValueError, KeyError, IndexError) as error:
+        raise SpotError(f"{where}: data {profile['data']!r} is not a valid pattern "
+                        f"({type(error).__name__}: {error})") from None
 
 
 def _check_at_least_one(values: dict, where: str) -> None:
@@ -338,12 +344,12 @@ def _check_paper(paper: dict, methods: list[Method], where: str) -> None:
     if "file" not in paper:
         named = next((m for m in methods if m.paper), None)
         if named is not None:
-            raise SpotError(f"{where}: method '{named.key}' names paper {named.paper!r}, but "
+            raise SpotError(f"{where}: method {named.key!r} names paper {named.paper!r}, but "
                             f"the spec has no paper file (paper: {{file: ...}})")
         return
     path = REPRODUCTIONS / paper["file"]
     if not path.is_file():
-        raise SpotError(f"{where}: file '{paper['file']}' not found under {REPRODUCTIONS}")
+        raise SpotError(f"{where}: file {paper['file']!r} not found under {REPRODUCTIONS}")
     try:
         table = read_paper_table(path)
     except (ValueError, UnicodeDecodeError) as error:  # pandas' ParserError is a ValueError
@@ -354,17 +360,17 @@ def _check_paper(paper: dict, methods: list[Method], where: str) -> None:
     for method in methods:
         if not method.paper:
             continue
-        what = f"{where}: method '{method.key}' names paper {method.paper!r}, but {paper['file']}"
+        what = f"{where}: method {method.key!r} names paper {method.paper!r}, but {paper['file']}"
         if isinstance(method.paper, str):
             if f"{method.paper}_mean" not in table.columns:
                 known = sorted(c.removesuffix("_mean") for c in table.columns
                                if c.endswith("_mean"))
-                raise SpotError(f"{what} has no column '{method.paper}_mean'; it has: "
+                raise SpotError(f"{what} has no column {method.paper + '_mean'!r}; it has: "
                                 f"{', '.join(known)}")
             continue
         missing = [c for c in [*method.paper, "score_mean"] if c not in table.columns]
         if missing:
-            raise SpotError(f"{what} has no column '{missing[0]}'; it has: "
+            raise SpotError(f"{what} has no column {missing[0]!r}; it has: "
                             f"{', '.join(table.columns)}")
         chosen = table[paper_rows(table, method.paper)]
         if chosen.empty:
@@ -378,7 +384,7 @@ def _check_paper(paper: dict, methods: list[Method], where: str) -> None:
 def read_paper_table(path: Path):
     import pandas as pd
 
-    return pd.read_csv(path)
+    return pd.read_csv(path, float_precision="round_trip")
 
 
 def paper_rows(table, selection: dict):
@@ -391,7 +397,10 @@ def paper_rows(table, selection: dict):
         values = table[column]
         if isinstance(value, (int, float)) and not isinstance(value, bool) and (
                 pd.api.types.is_numeric_dtype(values)):
-            chosen &= np.isclose(values.astype(float), float(value))
+            try:
+                chosen &= np.isclose(values.astype(float), float(value))
+            except OverflowError:  # an integer past float's range: no row has it
+                chosen &= False
         else:
             chosen &= values.astype(str) == str(value)
     return chosen

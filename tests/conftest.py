@@ -7,6 +7,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# The property tests (test_properties.py) draw the same examples on every run, so a CI failure
+# repeats on any machine; `pytest --hypothesis-profile explore` draws new ones.
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("repeatable")
 
 HOPPER_OBS, HOPPER_ACT = 11, 3
 

@@ -74,6 +74,9 @@ def _read(source: str, size: int | None, progress: bool):
         rows, metadata = read_d4rl_hdf5(path)
         kind = "zoo" if metadata.get("source") == "zoo" else "d4rl"
         name = metadata.get("dataset_id") or name_from_file(path)
+        if not isinstance(name, str):
+            raise DatasetError(f"{path}: its metadata names the dataset {name!r}, expected a "
+                               "string id")
         return rows, metadata, name, path, kind
     if has_old_layout(path):
         raise DatasetError(f"{source}: {OLD_LAYOUT}")

@@ -133,7 +133,8 @@ def validate_rows(rows: Rows, path: str, obs_dim: int | None = None, act_dim: in
     for key in ("observations", "next_observations", "actions", "rewards"):
         if key not in out:
             continue
-        value = out[key].astype(np.float32)
+        with np.errstate(over="ignore"):  # a value past float32's range: inf, refused below
+            value = out[key].astype(np.float32)
         finite = np.isfinite(value)
         if not finite.all():
             row = int(np.argwhere(~finite)[0][0])

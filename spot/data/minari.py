@@ -93,7 +93,7 @@ def _json_field(value):
     if isinstance(value, str):
         try:
             return json.loads(value)
-        except json.JSONDecodeError:
+        except (ValueError, RecursionError):  # not JSON, nested too deep, too many digits
             return value
     return value
 
@@ -103,8 +103,13 @@ def _array(node, where: str, key: str) -> np.ndarray:
         raise DatasetError(f"{where}: key '{key}' is a group (a Dict or Tuple space), "
                            "expected an array")
     value = node[()]
+    if isinstance(value, h5py.Empty):
+        raise DatasetError(f"{where}: key '{key}' is an empty dataset, expected one row per step")
     if value.ndim == 0:
         raise DatasetError(f"{where}: key '{key}' is a scalar, expected one row per step")
+    if value.dtype.kind not in "biuf":  # before the episodes are joined: not every dtype mixes
+        raise DatasetError(f"{where}: key '{key}' has dtype {value.dtype}, expected a numeric "
+                           "array")
     return value
 
 
@@ -140,7 +145,7 @@ def _episode_order(name: str) -> int:
 def _read_metadata(path: Path) -> dict:
     try:
         metadata = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+    except (OSError, ValueError, RecursionError) as error:  # ValueError: not UTF-8 or JSON
         raise DatasetError(f"{path}: unreadable ({one_line(error)})") from None
     if not isinstance(metadata, dict):
         raise DatasetError(f"{path}: expected a JSON object, found {type(metadata).__name__}")
@@ -256,7 +261,7 @@ def action_bound_of(metadata: dict) -> float | None:
     try:
         high = np.asarray(space.get("high", []), dtype=np.float64)
         low = np.asarray(space.get("low", []), dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return None
     if high.size and np.allclose(high, high.flat[0]) and np.allclose(low, -high):
         return float(high.flat[0])
