@@ -3,19 +3,21 @@
 # or PLAS has author-published D4RL v2 numbers (specs/baselines.md section 9.3), so there is
 # no paper column; each dataset's behaviour level stands beside the methods instead.
 name: baselines
-title: "BCQ, EMaQ and PLAS beside TD3+BC and SPOT"
+title: "BCQ, EMaQ, PLAS and BC beside TD3+BC and SPOT"
 description: >
   Each method with its authors' settings: BCQ with Phi 0.05 (its VAE trained jointly, 100
   candidates when acting), EMaQ with N = 10 on a frozen VAE (the suite's VAE behaviour model,
   not the paper's autoregressive one), PLAS with its latent bound 2.0, TD3+BC with alpha 2.5,
-  and SPOT with the released per-dataset lambda. BCQ, EMaQ and PLAS see raw states, as their
-  authors' code does; TD3+BC and SPOT normalise them.
+  SPOT with the released per-dataset lambda, and behaviour cloning (TD3+BC's actor, the floor).
+  BCQ, EMaQ and PLAS see raw states, as their authors' code does; TD3+BC, SPOT and BC normalise
+  them.
 methods:
   - {key: td3_bc, algo: td3_bc, label: TD3+BC}
   - {key: spot, algo: spot, label: SPOT}
   - {key: bcq, algo: bcq, label: BCQ}
   - {key: emaq, algo: emaq, label: "EMaQ (VAE, N = 10)"}
   - {key: plas, algo: plas, label: PLAS}
+  - {key: bc, algo: bc, label: BC}
 datasets:
   - hopper-medium
   - halfcheetah-medium-replay

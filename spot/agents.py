@@ -27,7 +27,8 @@ from spot.errors import SpotError
 ALGORITHMS: dict[str, type] = {}
 
 # Modules whose import registers algorithms.
-_ALGORITHM_MODULES = ("baselines.td3_bc", "baselines.bcq", "baselines.emaq", "baselines.plas",
+_ALGORITHM_MODULES = ("baselines.td3_bc", "baselines.bc", "baselines.bcq", "baselines.emaq",
+                      "baselines.plas",
                       "spot.sac", "spot.agent")
 
 
