@@ -119,8 +119,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    import contextlib
+
     from spot.report import build_report
-    from spot.sweep import expand, load_spec, runs_root
+    from spot.sweep import expand, load_spec, restore_metrics, runs_root
 
     spec = load_spec(args.name)
     cells = expand(spec, spec.profile(args.profile), args.members)
@@ -138,6 +140,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         raise SpotError(f"no runs of {spec.name}'s {args.profile} profile in {root} ({why}); "
                         f"`spot reproduce {args.name} --profile {args.profile}` trains them, "
                         "and SPOT_RUNS_DIR names another runs directory")
+    with contextlib.suppress(OSError):  # a read-only runs directory is reported as it is
+        restore_metrics(cell for cell in cells if cell.run_dir is not None and not cell.skipped)
     print(build_report(spec, args.profile, members=args.members) / "report.md")
     return 0
 

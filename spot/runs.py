@@ -2,7 +2,8 @@
 
 ``config.json`` (the fully resolved config and its hash), ``metrics.csv``, ``checkpoint.pt``,
 ``result.json``. A run with ``result.json`` is finished and never recomputed; one with only a
-checkpoint resumes from it.
+checkpoint resumes from it. A file that is not what spot wrote there (cut short, overwritten,
+damaged on disk) is never trusted: it is named in a warning, and the run treats it as missing.
 """
 from __future__ import annotations
 
@@ -11,9 +12,11 @@ import errno
 import hashlib
 import json
 import os
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
+from typing import BinaryIO
 
 import torch
 
@@ -33,22 +36,111 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+@contextmanager
+def _replacing(path: Path) -> Iterator[BinaryIO]:
+    """A new file to write ``path`` into: it replaces ``path`` when the block ends, and is
+    removed if the block fails (a full disk), so that ``path`` is its old self or the whole new
+    file, never part of one. An error of the machine's names ``path``: the one a full disk
+    raises on a write names no file."""
     temporary = _temporary(path)
-    with open(temporary, "wb") as handle:
+    try:
+        with open(temporary, "wb") as handle:
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException as error:
+        with suppress(OSError):
+            temporary.unlink()
+        if isinstance(error, OSError) and error.errno is not None and (
+                error.filename in (None, str(temporary))):
+            raise OSError(error.errno, error.strerror, str(path)) from error
+        raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    with _replacing(path) as handle:
         handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(temporary, path)
+
+
+class _KeepsWriteErrors:
+    """A file whose writes keep the OSError they raise: torch.save turns one into a
+    RuntimeError that names neither the file nor the cause (a full disk)."""
+
+    def __init__(self, handle: BinaryIO):
+        self.handle, self.error = handle, None
+
+    def write(self, data) -> int:
+        try:
+            return self.handle.write(data)
+        except OSError as error:
+            self.error = error
+            raise
+
+    def flush(self) -> None:
+        self.handle.flush()
 
 
 def atomic_torch_save(path: Path, state) -> None:
-    temporary = _temporary(path)
-    with open(temporary, "wb") as handle:
-        torch.save(state, handle)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(temporary, path)
+    with _replacing(path) as handle:
+        writer = _KeepsWriteErrors(handle)
+        try:
+            torch.save(state, writer)
+        except RuntimeError:
+            if writer.error is None:
+                raise
+            raise writer.error from None
+
+
+# The damaged files this process has warned of (path, mtime, size): one line each.
+_WARNED: set[tuple[str, int, int]] = set()
+
+
+def warn_damaged(path: Path, why: str, then: str) -> None:
+    """One line on standard error naming a run's file that is not what spot wrote there, why,
+    and what happens ``then``: once per version of the file."""
+    try:
+        stat = path.stat()
+        key = (str(path), stat.st_mtime_ns, stat.st_size)
+    except OSError:
+        key = (str(path), 0, 0)
+    if key not in _WARNED:
+        _WARNED.add(key)
+        print(f"spot: warning: {path}: {why}; {then}", file=sys.stderr, flush=True)
+
+
+def read_json(path: Path, valid: Callable[[object], bool], then: str):
+    """The JSON value in ``path``; None if there is no such file, or, with a warning that
+    names it (`warn_damaged`), if it is not JSON (cut short, damaged) or not ``valid``."""
+    try:
+        value = json.loads(path.read_bytes())
+    except FileNotFoundError:
+        return None
+    # ValueError: not JSON or not UTF-8; RecursionError: nested past the parser's depth
+    except (ValueError, RecursionError) as error:
+        why = f"damaged, not JSON ({type(error).__name__}: {str(error).splitlines()[0]})"
+    else:
+        if valid(value):
+            return value
+        why = "damaged, not what spot writes there"
+    warn_damaged(path, why, then)
+    return None
+
+
+RESULT_CHECKSUM = "result_sha256"  # result.json's checksum of the rest of itself
+
+
+def _result_checksum(result: dict) -> str:
+    canonical = json.dumps({k: v for k, v in result.items() if k != RESULT_CHECKSUM},
+                           sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def _a_result(value) -> bool:
+    """Whether a result.json's JSON is a result: an object, whose checksum (absent from those
+    written before results had one) matches the rest of it."""
+    return isinstance(value, dict) and (RESULT_CHECKSUM not in value
+                                        or value[RESULT_CHECKSUM] == _result_checksum(value))
 
 
 @contextmanager
@@ -144,7 +236,11 @@ class RunDir:
         """Write ``config.json``, or check that the directory already holds this very run."""
         digest = run_hash(config)
         if self.config_path.is_file():
-            existing = json.loads(self.config_path.read_text())
+            existing = read_json(self.config_path, lambda value: isinstance(value, dict),
+                                 "not trusted")
+            if existing is None:
+                raise SpotError(f"{self.config_path}: damaged, so the run it names is not "
+                                f"known; delete {self.path} to train it again")
             if existing.get("hash") != digest:
                 raise SpotError(f"{self.path} holds a run with a different config (hash "
                                 f"{existing.get('hash')}, this one {digest}); use another --out")
@@ -184,25 +280,36 @@ class RunDir:
             self.path.rmdir()
 
     def result(self) -> dict | None:
-        if self.result_path.is_file():
-            return json.loads(self.result_path.read_text())
-        return None
+        """The finished run's result; None before it has one, and for a ``result.json`` that
+        is not a whole result (cut short, damaged), named in a warning: not trusted, the run
+        counts as unfinished and is trained again (from its checkpoint, if a sound one)."""
+        result = read_json(self.result_path, _a_result,
+                           "not trusted: the run counts as unfinished until it is trained again")
+        if result is not None:
+            result.pop(RESULT_CHECKSUM, None)
+        return result
 
     def write_result(self, result: dict) -> None:
+        """Write ``result.json``, with a checksum of its contents: damage that leaves it JSON
+        (a changed digit) is found too."""
+        result = result | {RESULT_CHECKSUM: _result_checksum(result)}
         atomic_write_text(self.result_path, json.dumps(result, indent=2, sort_keys=True) + "\n")
 
     def failure(self) -> str | None:
         """Why the run failed, if the engine recorded a failure (``failed.json``)."""
-        if self.failed_path.is_file():
-            return json.loads(self.failed_path.read_text())["reason"]
-        return None
+        if not self.failed_path.is_file():
+            return None
+        record = read_json(self.failed_path, lambda value: isinstance(value, dict) and
+                           isinstance(value.get("reason"), str), "the run counts as failed")
+        return record["reason"] if record else f"unknown: its {self.failed_path.name} is damaged"
 
     def segments(self) -> list[dict]:
         """Who trained the run, piece by piece: one entry per start or resume (its first step,
         the code's commit, the machine), oldest first."""
-        if self.segments_path.is_file():
-            return json.loads(self.segments_path.read_text())
-        return []
+        segments = read_json(self.segments_path, lambda value: isinstance(value, list) and all(
+            isinstance(s, dict) and isinstance(s.get("from_step"), int) for s in value),
+            "the run's record of who trained it so far is lost")
+        return segments or []
 
     def record_segment(self, from_step: int, commit: str | None, machine: dict) -> None:
         """Add a start or resume at ``from_step``. A resume from the same step as the last

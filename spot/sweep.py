@@ -555,10 +555,25 @@ def _train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
                 return Trainer(config, run_dir, progress=False).fit()
             except Exception as error:  # noqa: BLE001 - one run's failure must not stop the grid
                 reason = f"{type(error).__name__}: {error}".splitlines()[0]
-                run.record_failure(reason, traceback.format_exc())
+                try:
+                    run.record_failure(reason, traceback.format_exc())
+                except OSError:  # a full disk: the grid stops, with the run's own error
+                    raise error from None
                 return {"status": "failed", "reason": reason}
     except RunBusy as error:  # another engine on this grid trains it: neither ours nor failed
         return {"status": "elsewhere", "reason": str(error)}
+
+
+def restore_metrics(cells) -> None:
+    """Check the ``metrics.csv`` of the cells' finished runs against the checksum their
+    result records, and rebuild a damaged or missing one from the run's checkpoint
+    (`spot.train.restore_metrics`)."""
+    from spot.train import restore_metrics as restore
+
+    for cell in cells:
+        run = RunDir(cell.run_dir)
+        if (result := run.result()) is not None:
+            restore(run, result)
 
 
 def _steps_logged(cell: Cell) -> int:
@@ -673,6 +688,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
             first_cells.setdefault(cell.run_dir, cell)
     runs = list(first_cells.values())
     todo = [c for c in runs if c.status in ("pending", "interrupted", "failed")]
+    restore_metrics(c for c in runs if c.status in ("finished", "diverged"))
     total = len(runs)
     counts = {"done": total - len(todo), "running": 0, "failed": 0}
     started = time.monotonic()
@@ -687,7 +703,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         """The runs another process finished that this one did not: those it has not begun
         and those it found training there."""
         return {id(c) for c in todo if (id(c) not in begun or id(c) in busy)
-                and RunDir(c.run_dir).result_path.is_file()}
+                and RunDir(c.run_dir).result() is not None}
 
     def tally(others: set[int]) -> dict[str, int]:
         """The counts, with the runs other processes finished (``others``) as done and
@@ -724,7 +740,7 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     def ready(cell: Cell) -> bool:
         """Whether the run is still to train when its turn comes: another process may have
         finished it since the grid was read (it then counts as done, not begun here)."""
-        if RunDir(cell.run_dir).result_path.is_file():
+        if RunDir(cell.run_dir).result() is not None:  # a damaged result.json: not finished
             show(cell, "finished by another process")
             return False
         return True

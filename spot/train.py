@@ -14,12 +14,14 @@ import contextlib
 import csv
 import dataclasses
 import datetime
+import hashlib
 import io
 import platform
 import random
 import subprocess
 import sys
 import time
+import zipfile
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -37,7 +39,7 @@ from spot.errors import SpotError
 from spot.evaluate import Evaluator
 from spot.normalization import StateNormalizer
 from spot.online import BUFFER_FIELDS, EnvironmentFeed, ReplayBuffer
-from spot.runs import RunDir, atomic_torch_save, atomic_write_text
+from spot.runs import RunDir, atomic_torch_save, atomic_write_text, warn_damaged
 
 
 @dataclass
@@ -183,6 +185,62 @@ def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed)
     random.seed(seed)
+
+
+# What every resume checkpoint holds (a checkpoint is a zip file of torch records).
+CHECKPOINT_KEYS = {"hash", "step", "agent", "rows", "normalizer", "diverged_at", "rng",
+                   "elapsed_s"}
+
+
+def read_checkpoint(path: Path, device: torch.device | str, then: str) -> dict | None:
+    """A run's resume checkpoint; None if there is none, or, with a warning that names it and
+    says what happens ``then``, if it is cut short or damaged. torch.load checks no record's
+    CRC (a changed byte in a tensor loads as another number): zipfile checks them all first."""
+    if not path.is_file():
+        return None
+    try:
+        with zipfile.ZipFile(path) as archive:
+            if (bad := archive.testzip()) is not None:
+                raise ValueError(f"its record {bad} fails its CRC check")
+        state = torch.load(path, map_location=device, weights_only=False)
+        if not isinstance(state, dict) or not CHECKPOINT_KEYS <= state.keys():
+            raise ValueError("not a resume checkpoint")
+    except OSError:  # unreadable (permissions): not a damaged file
+        raise
+    except Exception as error:  # noqa: BLE001 - whatever a damaged file makes the readers raise
+        warn_damaged(path, f"damaged ({type(error).__name__}: "
+                           f"{str(error).splitlines()[0] if str(error) else 'cut short'})", then)
+        return None
+    return state
+
+
+def restore_metrics(run: RunDir, result: dict) -> None:
+    """A finished run's ``metrics.csv`` as the run wrote it: if it is missing, or not the file
+    whose checksum ``result.json`` records, it is named in a warning and rebuilt from the
+    run's last checkpoint (which holds the rows); without a sound one, moved aside to
+    ``metrics.csv.damaged``, never read as the run's metrics. Runs recorded before results
+    kept the checksum are left as they are."""
+    expected = result.get("metrics_sha256")
+    if expected is None:
+        return
+    try:
+        if hashlib.sha256(run.metrics_path.read_bytes()).hexdigest() == expected:
+            return
+        why = "damaged, not the file the run finished with (its checksum in result.json)"
+    except FileNotFoundError:
+        why = "missing from a finished run"
+    state = read_checkpoint(run.checkpoint_path, "cpu", "not trusted to rebuild metrics.csv")
+    text = metrics_csv(state["rows"]) if state is not None else None
+    if text is not None and hashlib.sha256(text.encode()).hexdigest() == expected:
+        warn_damaged(run.metrics_path, why, f"rebuilt from {run.checkpoint_path.name}")
+        atomic_write_text(run.metrics_path, text)
+    else:
+        aside = run.metrics_path.with_name(run.metrics_path.name + ".damaged")
+        warn_damaged(run.metrics_path, why, "no sound checkpoint to rebuild it from: "
+                     + (f"moved to {aside.name}, " if run.metrics_path.is_file() else "")
+                     + "the run's curve is left out of reports")
+        with contextlib.suppress(FileNotFoundError):
+            run.metrics_path.replace(aside)
 
 
 def metrics_csv(rows: list[dict]) -> str:
@@ -477,8 +535,13 @@ class Trainer:
         evaluator.close()
         if step < t.steps and not all(d is not None for d in diverged_at):
             return {"status": "paused", "steps": step}
+        # Also when the last rows were logged past the last evaluation (every member
+        # diverged): the finished run's metrics are its checkpoint's rows, to the byte.
+        metrics = metrics_csv(rows)
+        atomic_write_text(self.run.metrics_path, metrics)
         result = self._result(dataset, checksum, rows, step, diverged_at,
                               time.perf_counter() - started)
+        result["metrics_sha256"] = hashlib.sha256(metrics.encode()).hexdigest()
         self.run.write_result(result)
         return result
 
@@ -486,9 +549,10 @@ class Trainer:
                     device: torch.device) -> dict | None:
         """The run's resume checkpoint, checked against its config and its data before
         anything is built from it; None when the run starts afresh."""
-        if not self.run.checkpoint_path.is_file():
+        state = read_checkpoint(self.run.checkpoint_path, device,
+                                "not trusted: the run starts over from step 0")
+        if state is None:
             return None
-        state = torch.load(self.run.checkpoint_path, map_location=device, weights_only=False)
         if state["hash"] != digest:
             raise SpotError(f"{self.run.checkpoint_path}: checkpoint of another config")
         # The config names a file, not its content: one regenerated or replaced between two

@@ -123,9 +123,10 @@ def test_check_fidelity_pauses_resumes_and_reports(tiny, tmp_path):
     # A run the suite's trainer stopped as diverged before the horizon counts as complete
     # (collapsed, its last evaluations its scores) and is named; it is not left out.
     run = fidelity.RunDir(check.run_dir("suite", 1))
-    result = json.loads(run.result_path.read_text())
+    result = run.result()
     result["members"][0] |= {"diverged": True, "diverged_at": 100}
-    run.result_path.write_text(json.dumps(result))
+    del result["metrics_sha256"]  # its metrics are cut at step 100 below
+    run.write_result(result)
     rows = run.metrics_path.read_text().splitlines()
     run.metrics_path.write_text("\n".join(r for r in rows if not r.startswith("200,")) + "\n")
     assert main(["check-fidelity", *tiny, "--report-only"]) == 0

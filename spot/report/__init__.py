@@ -8,13 +8,14 @@ the runs themselves recorded.
 from __future__ import annotations
 
 import functools
+import io
 from pathlib import Path
 
 import jinja2
 import numpy as np
 import pandas as pd
 
-from spot.runs import RunDir
+from spot.runs import RunDir, atomic_write_bytes, atomic_write_text
 from spot.sweep import REPRODUCTIONS, Spec, expand, paper_rows, read_paper_table
 
 TEMPLATES = jinja2.Environment(
@@ -296,6 +297,14 @@ def score_table(spec: Spec, frame: pd.DataFrame, summary: pd.DataFrame,
     return table.fillna("—")
 
 
+def save_figure(figure, path: Path) -> None:
+    """The figure as a PNG at ``path``, written atomically: a build killed meanwhile leaves the
+    previous file or none, never part of one."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", metadata={"Software": None})
+    atomic_write_bytes(path, buffer.getvalue())
+
+
 def bar_figure(spec: Spec, summary: pd.DataFrame, path: Path) -> str:
     """Grouped bars per dataset: reproduction mean ± std, the paper's mean as a black tick."""
     import matplotlib
@@ -334,7 +343,7 @@ def bar_figure(spec: Spec, summary: pd.DataFrame, path: Path) -> str:
     figure.legend(handles, labels, loc="outside upper center", ncol=min(len(labels), 4),
                   fontsize=7, frameon=False)
     axis.grid(axis="y", alpha=0.3)
-    figure.savefig(path, metadata={"Software": None})
+    save_figure(figure, path)
     plt.close(figure)
     return path.name
 
@@ -391,7 +400,7 @@ def curve_figure(spec: Spec, frame: pd.DataFrame, path: Path) -> str | None:
                   ncol=min(len(handles), 6), fontsize=7, frameon=False)
     figure.supxlabel("gradient step", fontsize=8)
     figure.supylabel("normalised score", fontsize=8)
-    figure.savefig(path, metadata={"Software": None})
+    save_figure(figure, path)
     plt.close(figure)
     return path.name
 
@@ -485,7 +494,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                    + (f" --members {members}" if members != profile.members else ""),
     }
     markdown = TEMPLATES.get_template("report.md.j2").render(**context)
-    (out / "report.md").write_text(markdown)
+    atomic_write_text(out / "report.md", markdown)
     from spot.report.pdf import write_pdf
 
     figures = [(out / name, context[caption]) for name, caption in

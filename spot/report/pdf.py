@@ -1,6 +1,7 @@
 """The PDF twin of report.md, laid out with ReportLab (pure Python wheels, no system libraries)."""
 from __future__ import annotations
 
+import io
 import re
 from pathlib import Path
 
@@ -10,6 +11,8 @@ from reportlab.lib.pagesizes import A4, landscape
 from reportlab.lib.styles import getSampleStyleSheet
 from reportlab.lib.units import cm
 from reportlab.platypus import Image, Paragraph, SimpleDocTemplate, Spacer, Table, TableStyle
+
+from spot.runs import atomic_write_bytes
 
 
 def _inline(text: str) -> str:
@@ -67,7 +70,8 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
               figures: list[tuple[Path, str]], late: pd.DataFrame | None = None) -> None:
     styles = getSampleStyleSheet()
     small = styles["BodyText"].clone("small", fontSize=7, leading=8.5)
-    document = SimpleDocTemplate(str(path), pagesize=landscape(A4), leftMargin=1.2 * cm,
+    buffer = io.BytesIO()  # written atomically once whole (spot.runs)
+    document = SimpleDocTemplate(buffer, pagesize=landscape(A4), leftMargin=1.2 * cm,
                                  rightMargin=1.2 * cm, topMargin=1.2 * cm, bottomMargin=1.2 * cm,
                                  title=context["title"], author="spot report", creator="spot",
                                  producer="spot", invariant=1)
@@ -109,3 +113,4 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
         + (f" and `reproductions/{context['paper_file']}`" if context["paper_file"] else "")
         + "."), small)]
     document.build(story)
+    atomic_write_bytes(path, buffer.getvalue())

@@ -251,6 +251,8 @@ def figure(result: Aggregates, path) -> str:
     profile_axis.grid(alpha=0.3)
     profile_axis.legend(fontsize=6, frameon=False)
     figure_.supxlabel("normalised score", fontsize=8)
-    figure_.savefig(path, metadata={"Software": None})
+    from spot.report import save_figure
+
+    save_figure(figure_, path)
     plt.close(figure_)
     return path.name
