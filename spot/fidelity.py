@@ -188,7 +188,7 @@ def compare(frame: pd.DataFrame, steps: int, eval_every: int) -> dict:
     censored = steps + eval_every
 
     def collapse(part):
-        return part["collapse_step"].fillna(censored).to_numpy(float)
+        return part["collapse_step"].astype(float).fillna(censored).to_numpy()
 
     collapsed = [int(part["collapse_step"].notna().sum()) for part in (suite, other)]
     return {

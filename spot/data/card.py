@@ -211,10 +211,21 @@ entropy is at SAC's target (mean log-probability 5.2 for 6 dimensions). What was
 widening the behaviour alone (the same snapshot collected with its std times 1.5: 22% falls,
 return std 622) did not remove the collapse (1 of 2 runs by 100k).
 
-Not yet tested, each changing one thing: a medium file from another SAC run of the recipe
-(`zoo/walker2d-medium-sac1`, made once `spot datasets train-behavior walker2d --seed 1` has
-reached the band), and the v2 model's friction. A stronger constraint holds on this very file:
-SPOT with lambda 1.0 scored 63.1 ± 1.1 over 100k steps (`reports/spot_lambda/quick/`)."""
+Tested next, changing the snapshot: a medium file from another SAC run of the recipe
+(`zoo/walker2d-medium-sac1`: `spot datasets train-behavior walker2d --seed 1`, whose first
+in-band snapshot, at step 160,000, scored 2,849 over its 5 evaluation episodes). Collected over
+1M steps it is another kind of file: 40.5 against 59.9, 3.27 reward a row (D4RL's about 3.40),
+return 1,861 ± 998 (D4RL's 2,852 ± 1,095), 1,539 of 1,758 episodes ending in a fall, action std
+0.58 against 0.48, a Monte Carlo value of 302. On it TD3+BC's 4 suite runs had not collapsed by
+100k steps (scores at 100k 54 to 75, above the data's level; the 10 runs on the recipe's file,
+both sides, had 3 collapses by then), and their critics level off below the data's own value
+(probe Q 241 to 245 at 100k, rising 2 per 10k steps at the end, against 255 to 335 and
+climbing on the recipe's file). Not yet settled: the recipe's file collapsed 7 of its 10 runs
+only after 100k, so these runs are to go on to 200k (`--stop-at` paused them at 100k); the v2
+model's friction is untested. The 5-episode evaluation that picks the medium snapshot is
+itself a noisy choice: this one's 2,849 became 1,861 over 1M steps. A stronger constraint holds
+on the recipe's file: SPOT with lambda 1.0 scored 63.1 ± 1.1 over 100k steps
+(`reports/spot_lambda/quick/`)."""
 
 
 def _two_runs(manifest: dict) -> str:
