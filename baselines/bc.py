@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from baselines.td3_bc import TD3BC
 from spot.agents import Batch, CheckpointedAgent, register
 from spot.config import check_at_least, check_positive
 from spot.nets import DeterministicActor, adam, check_compile_mode, compile_calls
@@ -58,12 +59,6 @@ class BC(CheckpointedAgent):
         self.actor_optimizer.step()
         return {"bc_loss": bc.detach()}
 
-    @torch.no_grad()
-    def act(self, observations: Tensor) -> Tensor:
-        return self.actor(observations)
-
-    @torch.no_grad()
-    def explore(self, observations: Tensor) -> Tensor:
-        action = self.actor(observations)
-        noise = torch.randn_like(action) * self.config.exploration_noise * self.max_action
-        return (action + noise).clamp(-self.max_action, self.max_action)
+    # Acting and exploring are TD3+BC's: the same actor, the same Gaussian exploration noise.
+    act = TD3BC.act
+    explore = TD3BC.explore
