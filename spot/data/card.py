@@ -88,7 +88,8 @@ def card_markdown() -> str:
                 "D4RL v2 normalised": _fmt(reference["normalized_score"]),
                 "behaviour level": _calibration(level, family, stats, reference),
             })
-    table = pd.DataFrame(rows).astype(object).fillna("").to_markdown(index=False)
+    frame = pd.DataFrame(rows).astype(object)
+    table = frame.where(frame.notna(), "").to_markdown(index=False)
     references = []
     for family in ENVS:
         entry = manifest["envs"].get(family, {})
@@ -216,13 +217,15 @@ Tested next, changing the snapshot: a medium file from another SAC run of the re
 in-band snapshot, at step 160,000, scored 2,849 over its 5 evaluation episodes). Collected over
 1M steps it is another kind of file: 40.5 against 59.9, 3.27 reward a row (D4RL's about 3.40),
 return 1,861 ± 998 (D4RL's 2,852 ± 1,095), 1,539 of 1,758 episodes ending in a fall, action std
-0.58 against 0.48, a Monte Carlo value of 302. On it TD3+BC's 4 suite runs had not collapsed by
-100k steps (scores at 100k 54 to 75, above the data's level; the 10 runs on the recipe's file,
-both sides, had 3 collapses by then), and their critics level off below the data's own value
-(probe Q 241 to 245 at 100k, rising 2 per 10k steps at the end, against 255 to 335 and
-climbing on the recipe's file). Not yet settled: the recipe's file collapsed 7 of its 10 runs
-only after 100k, so these runs are to go on to 200k (`--stop-at` paused them at 100k); the v2
-model's friction is untested. The 5-episode evaluation that picks the medium snapshot is
+0.58 against 0.48, a Monte Carlo value of 302. On it none of TD3+BC's 4 suite runs collapsed
+within 200k steps (last-10 means 66 to 68, above the data's level), where all 10 runs on the
+recipe's file, both sides, had collapsed by then (Fisher p = 0.001). Their critics stay below
+the data's own value (probe Q 240 to 249, flat from 100k), where on the recipe's file they
+climbed through it to 460 to 1e7. So the collapse goes with the snapshot that made the file,
+the same code and recipe otherwise: the recipe's first SAC run (seed 0) gave a walker that
+rarely falls and a narrow file; D4RL's snapshot, like the second run's, gave a wide one. The
+zoo keeps the seed-0 file as `zoo/walker2d-medium` because its level (59.9) is D4RL's (62.1),
+and ships the other as the variant. Untested: the v2 model's friction. The 5-episode evaluation that picks the medium snapshot is
 itself a noisy choice: this one's 2,849 became 1,861 over 1M steps. A stronger constraint holds
 on the recipe's file: SPOT with lambda 1.0 scored 63.1 ± 1.1 over 100k steps
 (`reports/spot_lambda/quick/`)."""
