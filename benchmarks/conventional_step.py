@@ -1,10 +1,15 @@
-"""BCQ, EMaQ and PLAS training steps written the conventional way, the yardstick of
-``spot bench compare --reference benchmarks/conventional_step.py --algos bcq emaq plas``.
+"""BCQ, EMaQ, PLAS, BEAR, CQL and BC training steps written the conventional way, the yardstick
+of ``spot bench compare --reference benchmarks/conventional_step.py --algos bcq emaq plas bear
+cql bc``.
 
 The authors' structure (sfujim/BCQ's `BCQ.py`, Wenxuan-Zhou/PLAS's `algos.py`; EMaQ as BCQ
-without the perturbation): one ``nn.Linear`` per layer and a twin critic as two towers, plain
-Adam, the minibatch drawn with ``np.random.randint`` from numpy arrays and copied to tensors,
-``torch.repeat_interleave`` for the sampled next actions, a Python loop for the soft update.
+without the perturbation; rlkit's `bear.py` and `cql.py` of the D4RL code; TD3+BC's actor for
+BC): one ``nn.Linear`` per layer and a twin critic as two towers, plain Adam, the minibatch
+drawn with ``np.random.randint`` from numpy arrays and copied to tensors, the state repeated
+once per sampled action, a Python loop for the soft update. rlkit's policy and critic calls
+are theirs: one network call per set of sampled actions, one per critic. (Its policy backward,
+which the authors' code runs after the critics' steps, runs before them here: modern torch
+refuses their order.)
 Written for this suite (no code of theirs); it trains nothing worth keeping, it only times the
 step on the shapes of an environment. Prints one JSON line, as ../shared/bench's
 reference_step.py does, so that `spot bench compare` reads either.
@@ -90,7 +95,51 @@ def soft_clip(q1, q2, lmbda=0.75):
     return lmbda * torch.min(q1, q2) + (1.0 - lmbda) * torch.max(q1, q2)
 
 
+class TanhGaussian(nn.Module):
+    """rlkit's TanhGaussianPolicy: a ReLU trunk, mean and log-std heads, log-std in [-5, 2]."""
+
+    def __init__(self, s: int, a: int, hidden=(256, 256)):
+        super().__init__()
+        self.trunk = mlp(s, hidden[-1], hidden[:-1])
+        self.mean, self.log_std = nn.Linear(hidden[-1], a), nn.Linear(hidden[-1], a)
+
+    def forward(self, state):
+        h = F.relu(self.trunk(state))
+        mean, log_std = self.mean(h), self.log_std(h).clamp(-5, 2)
+        std = log_std.exp()
+        pre_tanh = mean + std * torch.randn_like(std)
+        action = torch.tanh(pre_tanh)
+        log_prob = (torch.distributions.Normal(mean, std).log_prob(pre_tanh)
+                    - torch.log(1 - action * action + 1e-6)).sum(1, keepdim=True)
+        return action, log_prob, pre_tanh
+
+
+def towers(s: int, a: int, hidden) -> dict:
+    m = {"qf1": mlp(s + a, 1, hidden), "qf2": mlp(s + a, 1, hidden)}
+    m["qf1_t"], m["qf2_t"] = copy.deepcopy(m["qf1"]), copy.deepcopy(m["qf2"])
+    m["opt_q1"] = torch.optim.Adam(m["qf1"].parameters(), lr=3e-4)
+    m["opt_q2"] = torch.optim.Adam(m["qf2"].parameters(), lr=3e-4)
+    return m
+
+
+def build_rlkit(algo: str, s: int, a: int, device: str) -> dict:
+    hidden = (256, 256, 256) if algo == "cql" else (256, 256)
+    m = towers(s, a, hidden) | {"pi": TanhGaussian(s, a, hidden)}
+    m["opt_pi"] = torch.optim.Adam(m["pi"].parameters(), lr=1e-4)
+    m["log_alpha"] = torch.zeros(1, requires_grad=True)
+    m["opt_alpha"] = torch.optim.Adam([m["log_alpha"]], lr=1e-4 if algo == "cql" else 1e-3)
+    if algo == "bear":
+        m["vae"] = VAE(s, a)
+        m["opt_vae"] = torch.optim.Adam(m["vae"].parameters(), lr=3e-4)
+    return {k: v.to(device) if isinstance(v, nn.Module) else v for k, v in m.items()}
+
+
 def build(algo: str, s: int, a: int, device: str) -> dict:
+    if algo in ("bear", "cql"):
+        return build_rlkit(algo, s, a, device)
+    if algo == "bc":
+        actor = mlp(s, a, (256, 256), tanh=True).to(device)
+        return {"actor": actor, "opt_a": torch.optim.Adam(actor.parameters(), lr=3e-4)}
     m = {"critic": Critic(s, a).to(device), "vae": VAE(s, a).to(device)}
     m["critic_t"] = copy.deepcopy(m["critic"])
     m["opt_c"] = torch.optim.Adam(m["critic"].parameters(), lr=1e-3)
@@ -119,8 +168,119 @@ def sample(data: dict, batch: int, device: str):
     return [torch.FloatTensor(data[k][ind]).to(device) for k in ("s", "a", "s2", "r", "nd")]
 
 
-def step(algo: str, m: dict, data: dict, batch: int, device: str, n: int = 10) -> None:
+def q_of(net, state, action):
+    """rlkit's _get_tensor_values: the state repeated once per action, in a row."""
+    repeat = action.shape[0] // state.shape[0]
+    state = state.unsqueeze(1).repeat(1, repeat, 1).view(-1, state.shape[1])
+    return net(torch.cat([state, action], 1)).view(-1, repeat, 1)
+
+
+def repeat_rows(x, n: int):
+    return x.unsqueeze(1).repeat(1, n, 1).view(x.shape[0] * n, x.shape[1])
+
+
+def mmd_laplacian(x, y, sigma: float = 20.0):
+    def k(p, q):
+        return (-(p.unsqueeze(2) - q.unsqueeze(1)).abs().sum(-1) / (2 * sigma)).exp().mean((1, 2))
+    return (k(x, x) + k(y, y) - 2 * k(x, y) + 1e-6).sqrt()
+
+
+def bear_step(m: dict, state, action, next_state, reward, not_done, it: int, n: int = 4):
+    recon, mean, std = m["vae"](state, action)
+    kl = -0.5 * (1 + torch.log(std.pow(2)) - mean.pow(2) - std.pow(2)).mean()
+    vae_loss = F.mse_loss(recon, action) + 0.5 * kl
+    m["opt_vae"].zero_grad()
+    vae_loss.backward()
+    m["opt_vae"].step()
+    with torch.no_grad():
+        repeated = repeat_rows(next_state, 10)
+        next_action = m["pi"](repeated)[0]
+        sa = torch.cat([repeated, next_action], 1)
+        target = soft_clip(m["qf1_t"](sa), m["qf2_t"](sa)).view(state.shape[0], -1).max(1)[0]
+        target = reward + not_done * 0.99 * target.view(-1, 1)
+    for net in ("qf1", "qf2"):
+        loss = (m[net](torch.cat([state, action], 1)) - target).pow(2).mean()
+        m["opt_" + net.replace("qf", "q")].zero_grad()
+        loss.backward()
+        m["opt_" + net.replace("qf", "q")].step()
+    with torch.no_grad():  # the VAE's n decoded samples, before their tanh
+        z = torch.randn(state.shape[0] * n, m["vae"].latent_dim).clamp(-0.5, 0.5)
+        h = F.relu(m["vae"].d2(F.relu(m["vae"].d1(torch.cat([repeat_rows(state, n), z], 1)))))
+        raw_vae = m["vae"].d3(h).view(state.shape[0], n, -1)
+    actor_actions, _, raw_actor = m["pi"](repeat_rows(state, n))
+    mmd = mmd_laplacian(raw_vae, raw_actor.view(state.shape[0], n, -1))
+    first = actor_actions.view(state.shape[0], n, -1)[:, 0]
+    sa = torch.cat([state, first], 1)
+    q = torch.min(m["qf1"](sa), m["qf2"](sa))[:, 0]
+    alpha = m["log_alpha"].exp()
+    policy_loss = (-q * (it >= 40_000) + alpha * (mmd - 0.05)).mean()
+    m["opt_pi"].zero_grad()
+    policy_loss.backward(retain_graph=True, inputs=list(m["pi"].parameters()))
+    m["opt_pi"].step()
+    m["opt_alpha"].zero_grad()
+    (-policy_loss).backward(inputs=[m["log_alpha"]])
+    m["opt_alpha"].step()
+    m["log_alpha"].data.clamp_(-5.0, 10.0)
+    soft_update(m["qf1_t"], m["qf1"])
+    soft_update(m["qf2_t"], m["qf2"])
+
+
+def cql_step(m: dict, state, action, next_state, reward, not_done, it: int, n: int = 10):
+    new_actions, log_pi, _ = m["pi"](state)
+    alpha_loss = -(m["log_alpha"] * (log_pi - action.shape[1]).detach()).mean()
+    m["opt_alpha"].zero_grad()
+    alpha_loss.backward()
+    m["opt_alpha"].step()
+    alpha = m["log_alpha"].exp()
+    sa = torch.cat([state, new_actions], 1)
+    policy_loss = (alpha * log_pi - torch.min(m["qf1"](sa), m["qf2"](sa))).mean()
+    q1_pred = m["qf1"](torch.cat([state, action], 1))
+    q2_pred = m["qf2"](torch.cat([state, action], 1))
+    next_actions, _, _ = m["pi"](next_state)
+    m["pi"](state)  # the authors' new_curr_actions, drawn and unused on this path
+    with torch.no_grad():
+        sa2 = torch.cat([next_state, next_actions], 1)
+        target = reward + not_done * 0.99 * torch.min(m["qf1_t"](sa2), m["qf2_t"](sa2))
+    random_actions = torch.empty(state.shape[0] * n, action.shape[1]).uniform_(-1, 1)
+    curr_actions, curr_log_pi, _ = m["pi"](repeat_rows(state, n))
+    next_sampled, next_log_pi, _ = m["pi"](repeat_rows(next_state, n))
+    losses = []
+    for net, pred in (("qf1", q1_pred), ("qf2", q2_pred)):
+        cat_q = torch.cat([
+            q_of(m[net], state, random_actions) - np.log(0.5 ** action.shape[1]),
+            q_of(m[net], state, next_sampled) - next_log_pi.view(-1, n, 1).detach(),
+            q_of(m[net], state, curr_actions) - curr_log_pi.view(-1, n, 1).detach()], 1)
+        penalty = 5.0 * (torch.logsumexp(cat_q, dim=1).mean() - pred.mean())
+        losses.append(F.mse_loss(pred, target) + penalty)
+    m["opt_q1"].zero_grad()
+    losses[0].backward(retain_graph=True, inputs=list(m["qf1"].parameters()))
+    m["opt_q2"].zero_grad()
+    losses[1].backward(retain_graph=True, inputs=list(m["qf2"].parameters()))
+    m["opt_pi"].zero_grad()
+    policy_loss.backward(inputs=list(m["pi"].parameters()))
+    m["opt_q1"].step()
+    m["opt_q2"].step()
+    m["opt_pi"].step()
+    soft_update(m["qf1_t"], m["qf1"])
+    soft_update(m["qf2_t"], m["qf2"])
+
+
+BATCH = {"bcq": 100, "emaq": 100, "plas": 100, "bear": 256, "cql": 256, "bc": 256}
+
+
+def step(algo: str, m: dict, data: dict, batch: int, device: str, n: int = 10,
+         it: int = 50_000) -> None:
     state, action, next_state, reward, not_done = sample(data, batch, device)
+    if algo == "bc":
+        loss = F.mse_loss(m["actor"](state), action)
+        m["opt_a"].zero_grad()
+        loss.backward()
+        m["opt_a"].step()
+        return
+    if algo in ("bear", "cql"):
+        (bear_step if algo == "bear" else cql_step)(m, state, action, next_state, reward,
+                                                   not_done, it)
+        return
     if algo == "bcq":
         recon, mean, std = m["vae"](state, action)
         kl = -0.5 * (1 + torch.log(std.pow(2)) - mean.pow(2) - std.pow(2)).mean()
@@ -161,16 +321,18 @@ def step(algo: str, m: dict, data: dict, batch: int, device: str, n: int = 10) -
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algo", choices=["bcq", "emaq", "plas"], default="bcq")
+    parser.add_argument("--algo", choices=sorted(BATCH), default="bcq")
     parser.add_argument("--env", choices=sorted(SHAPES), default="halfcheetah")
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--warmup", type=int, default=50)
-    parser.add_argument("--batch", type=int, default=100)
+    parser.add_argument("--batch", type=int, default=None,
+                        help="default: the authors' (BCQ, EMaQ, PLAS 100; BEAR, CQL, BC 256)")
     parser.add_argument("--dataset-size", type=int, default=1_000_000)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=0, help="0 keeps torch's default")
     parser.add_argument("--json", action="store_true", help="print only the JSON line")
     args = parser.parse_args()
+    args.batch = args.batch or BATCH[args.algo]
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)

@@ -30,14 +30,15 @@ def _run(benchmark, step, warmup: int = 20):
 
 
 @pytest.mark.parametrize("members", [1, 4])
-@pytest.mark.parametrize("algo", ["spot", "td3_bc", "sac", "vae", "bcq", "emaq", "plas"])
+@pytest.mark.parametrize("algo", ["spot", "td3_bc", "sac", "vae", "bcq", "emaq", "plas", "bear",
+                                  "cql", "bc"])
 def test_train_step(benchmark, algo, members):
     setup = bench.make_step(algo, "halfcheetah", members)
     benchmark.extra_info |= {"algo": algo, "members": members, "threads": torch.get_num_threads()}
     _run(benchmark, setup.step)
 
 
-@pytest.mark.parametrize("algo", ["spot", "td3_bc", "bcq", "emaq", "plas"])
+@pytest.mark.parametrize("algo", ["spot", "td3_bc", "bcq", "emaq", "plas", "bear", "cql", "bc"])
 def test_inference(benchmark, algo):
     select_action = bench._trained_policy(algo, "halfcheetah", torch.device("cpu"))
     state = np.zeros(17, dtype=np.float32)
@@ -66,10 +67,10 @@ def test_reference_step(benchmark, algo):
     _run(benchmark, lambda it: reference.step(algo, models, data, it, 256))
 
 
-@pytest.mark.parametrize("algo", ["bcq", "emaq", "plas"])
+@pytest.mark.parametrize("algo", ["bcq", "emaq", "plas", "bear", "cql", "bc"])
 def test_conventional_step(benchmark, algo):
-    """BCQ, EMaQ and PLAS written the conventional way (benchmarks/conventional_step.py), in the
-    same session as the suite's steps."""
+    """BCQ, EMaQ, PLAS, BEAR, CQL and BC written the conventional way
+    (benchmarks/conventional_step.py), in the same session as the suite's steps."""
     path = os.path.join(os.path.dirname(__file__), "conventional_step.py")
     spec = importlib.util.spec_from_file_location("conventional_step", path)
     conventional = importlib.util.module_from_spec(spec)
@@ -80,4 +81,5 @@ def test_conventional_step(benchmark, algo):
     data = conventional.make_data(1_000_000, obs_dim, act_dim)
     models = conventional.build(algo, obs_dim, act_dim, "cpu")
     benchmark.extra_info |= {"algo": algo, "members": 1, "conventional": True}
-    _run(benchmark, lambda it: conventional.step(algo, models, data, 100, "cpu"))
+    _run(benchmark, lambda it: conventional.step(algo, models, data, conventional.BATCH[algo],
+                                                 "cpu"))

@@ -29,7 +29,7 @@ ALGORITHMS: dict[str, type] = {}
 # Modules whose import registers algorithms.
 _ALGORITHM_MODULES = ("baselines.td3_bc", "baselines.bc", "baselines.bcq", "baselines.emaq",
                       "baselines.plas",
-                      "spot.sac", "spot.agent")
+                      "baselines.bear", "baselines.cql", "spot.sac", "spot.agent")
 
 
 class Batch(NamedTuple):

@@ -71,16 +71,35 @@ class VAE(nn.Module):
     def decode(self, obs: Tensor, z: Tensor) -> Tensor:
         return self.max_action * self.decoder(torch.cat([obs, z], -1))
 
-    def sample(self, obs: Tensor, n: int, latent_clip: float | None = 0.5,
-               generator: torch.Generator | None = None) -> Tensor:
-        """n actions per state from the prior, z clipped as in BCQ: (K, B, d) -> (K, B, n, d)."""
+    def decode_pre_tanh(self, obs: Tensor, z: Tensor) -> Tensor:
+        """The decoder's output before its tanh (BEAR compares actions there): decode(s, z) =
+        max_action * tanh(decode_pre_tanh(s, z))."""
+        return self.decoder.net[:-1](torch.cat([obs, z], -1))
+
+    def _prior(self, obs: Tensor, n: int, latent_clip: float | None,
+               generator: torch.Generator | None) -> tuple[Tensor, Tensor]:
         members, batch, _ = obs.shape
         z = torch.randn(members, batch * n, self.latent_dim, device=obs.device,
                         generator=generator)
         if latent_clip is not None:
             z = z.clamp(-latent_clip, latent_clip)
-        repeated = obs.repeat_interleave(n, dim=1)
-        return self.decode(repeated, z).view(members, batch, n, -1)
+        return obs.repeat_interleave(n, dim=1), z
+
+    def sample(self, obs: Tensor, n: int, latent_clip: float | None = 0.5,
+               generator: torch.Generator | None = None) -> Tensor:
+        """n actions per state from the prior, z clipped as in BCQ: (K, B, d) -> (K, B, n, d)."""
+        members, batch, _ = obs.shape
+        return self.decode(*self._prior(obs, n, latent_clip, generator)).view(
+            members, batch, n, -1)
+
+    def sample_pre_tanh(self, obs: Tensor, n: int, latent_clip: float | None = 0.5,
+                        generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """As `sample`, and the decoder's pre-tanh outputs of the same draws: (actions, u),
+        each (K, B, n, d)."""
+        members, batch, _ = obs.shape
+        u = self.decode_pre_tanh(*self._prior(obs, n, latent_clip, generator)).view(
+            members, batch, n, -1)
+        return self.max_action * torch.tanh(u), u
 
     @staticmethod
     def _kl(mean: Tensor, log_std: Tensor) -> Tensor:

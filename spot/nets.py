@@ -129,6 +129,22 @@ class Critics(nn.Module):
         return x.squeeze(-1)
 
 
+def rlkit_init(module: nn.Module, last_bound: float, hidden_bias: float = 0.1) -> nn.Module:
+    """Re-initialise an MLP as rlkit's ``Mlp`` does (the networks of BEAR's and CQL's D4RL code):
+    hidden weights U(+-1/sqrt(fan)) with fan = rlkit's ``fanin_init`` ``size[0]`` of a torch
+    (out, in) weight, i.e. the layer's *output* width; hidden biases ``hidden_bias``; the last
+    layer's weight and bias U(+-last_bound). Every member gets its own draw."""
+    linears = [m for m in module.modules() if isinstance(m, MemberLinear)]
+    with torch.no_grad():
+        for layer in linears[:-1]:
+            bound = 1.0 / math.sqrt(layer.weight.shape[2])
+            layer.weight.uniform_(-bound, bound)
+            layer.bias.fill_(hidden_bias)
+        linears[-1].weight.uniform_(-last_bound, last_bound)
+        linears[-1].bias.uniform_(-last_bound, last_bound)
+    return module
+
+
 def check_compile_mode(mode: str) -> None:
     """Refuse a mode torch.compile does not have (agents' configs call it on construction)."""
     if mode not in COMPILE_MODES:

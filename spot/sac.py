@@ -29,29 +29,51 @@ LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
 
 class TanhGaussianActor(nn.Module):
-    """a = max_action * tanh(u), u ~ N(mean(s), std(s)); one MLP with mean and log-std heads."""
+    """a = max_action * tanh(u), u ~ N(mean(s), std(s)); one MLP with mean and log-std heads,
+    the log-std clamped to ``log_std_bounds`` (rlkit's SAC: [-20, 2]; the rlkit of CQL's and
+    BEAR's code: [-5, 2])."""
 
     def __init__(self, members: int, obs_dim: int, act_dim: int, max_action: float,
-                 hidden=(256, 256), dropout: float = 0.0):
+                 hidden=(256, 256), dropout: float = 0.0,
+                 log_std_bounds: tuple[float, float] = (LOG_STD_MIN, LOG_STD_MAX)):
         super().__init__()
         self.net = MemberMLP(members, obs_dim, hidden, 2 * act_dim, dropout)
         self.max_action = max_action
+        self.log_std_bounds = log_std_bounds
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         mean, log_std = self.net(obs).chunk(2, dim=-1)
-        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return mean, log_std.clamp(*self.log_std_bounds)
 
-    def sample(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """A reparameterised action and its log-density under the squashed Gaussian."""
-        mean, log_std = self(obs)
-        std = log_std.exp()
-        u = mean + std * torch.randn_like(mean)
-        gaussian = (-0.5 * ((u - mean) / std).pow(2) - log_std
+    def squashed_log_prob(self, u: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:
+        """log-density of a = max_action tanh(u) under the squashed Gaussian, summed over the
+        action's dimensions."""
+        gaussian = (-0.5 * ((u - mean) / log_std.exp()).pow(2) - log_std
                     - 0.5 * math.log(2 * math.pi)).sum(-1)
         # log |d tanh(u) / du| = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
         squash = (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
-        log_prob = gaussian - squash - u.shape[-1] * math.log(self.max_action)
-        return self.max_action * torch.tanh(u), log_prob
+        return gaussian - squash - u.shape[-1] * math.log(self.max_action)
+
+    def sample(self, obs: Tensor, pre_tanh: bool = False):
+        """A reparameterised action and its log-density under the squashed Gaussian; with
+        ``pre_tanh`` also u, the Gaussian sample before the squashing (BEAR's MMD)."""
+        mean, log_std = self(obs)
+        u = mean + log_std.exp() * torch.randn_like(mean)
+        action, log_prob = self.max_action * torch.tanh(u), self.squashed_log_prob(u, mean, log_std)
+        return (action, log_prob, u) if pre_tanh else (action, log_prob)
+
+    def log_prob(self, obs: Tensor, actions: Tensor, mean_bound: float | None = None,
+                 clip: float = 1e-6) -> Tensor:
+        """log pi(a|s) of given actions (CQL's behaviour-cloning warm-up): u = atanh(a /
+        max_action) with 1 + x and 1 - x floored at ``clip``, as rlkit's ``atanh``, so actions
+        on the bounds get a finite density; the mean clamped to +-``mean_bound`` if given
+        (rlkit's ``log_prob``: 9)."""
+        x = actions / self.max_action
+        u = 0.5 * torch.log((1 + x).clamp(min=clip) / (1 - x).clamp(min=clip))
+        mean, log_std = self(obs)
+        if mean_bound is not None:
+            mean = mean.clamp(-mean_bound, mean_bound)
+        return self.squashed_log_prob(u, mean, log_std)
 
     def mode(self, obs: Tensor) -> Tensor:
         return self.max_action * torch.tanh(self(obs)[0])
@@ -80,6 +102,7 @@ class SACConfig:
 @register("sac")
 class SAC(CheckpointedAgent):
     Config = SACConfig
+    LOG_STD_BOUNDS = (LOG_STD_MIN, LOG_STD_MAX)  # the actor's clamp, rlkit's SAC
     STATE = ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
              "alpha_optimizer")
     TENSORS = ("log_alpha",)
@@ -87,8 +110,8 @@ class SAC(CheckpointedAgent):
     def __init__(self, config: SACConfig, obs_dim: int, act_dim: int, max_action: float,
                  members: int = 1, device: str | torch.device = "cpu"):
         self.config = config
-        self.actor = TanhGaussianActor(members, obs_dim, act_dim, max_action,
-                                       config.hidden).to(device)
+        self.actor = TanhGaussianActor(members, obs_dim, act_dim, max_action, config.hidden,
+                                       log_std_bounds=self.LOG_STD_BOUNDS).to(device)
         self.critic = Critics(members, obs_dim, act_dim, 2, config.hidden).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.full((members,), math.log(config.initial_alpha), device=device,

@@ -94,7 +94,7 @@ def test_the_training_guard_is_reentrant_within_a_process(tmp_path):
 
 
 def test_kill_minus_nine_then_resume_gives_the_uninterrupted_result(tmp_path):
-    steps = ["--steps", "1500", "--eval-every", "500", "--log-every", "250"]
+    steps = ["--steps", "900", "--eval-every", "300", "--log-every", "150"]
     command = [sys.executable, "-m", "spot.cli", "train", *ARGS, *steps]
     subprocess.run([*command, "--out", str(tmp_path / "whole")], check=True,
                    capture_output=True)

@@ -399,11 +399,20 @@ def test_the_baselines_spec_gives_each_method_its_own_behaviour_schedule():
     spec = load_spec("baselines")
     for profile in ("smoke", "quick", "paper"):
         cells = expand(spec, spec.profile(profile))
-        assert len(cells) == 6 * 2 * len(spec.profile(profile).seeds)
-    steps = {profile: {c.method.key: c.config["agent"].get("behavior_steps")
-                       for c in expand(spec, spec.profile(profile))}
-             for profile in ("quick", "paper")}
-    assert steps["quick"] == {"td3_bc": None, "spot": 20000, "bcq": 20000, "emaq": 20000,
-                              "plas": 20000, "bc": None}
-    assert steps["paper"] == {"td3_bc": None, "spot": 100_000, "bcq": 100_000,
-                              "emaq": 100_000, "plas": 500_000, "bc": None}
+        assert len(cells) == 8 * 2 * len(spec.profile(profile).seeds)
+
+    def settings(profile, key):
+        return {c.method.key: c.config["agent"].get(key)
+                for c in expand(spec, spec.profile(profile))}
+
+    assert settings("quick", "behavior_steps") == {
+        "td3_bc": None, "spot": 20000, "bcq": 20000, "emaq": 20000, "plas": 20000, "bear": None,
+        "cql": None, "bc": None}
+    assert settings("paper", "behavior_steps") == {
+        "td3_bc": None, "spot": 100_000, "bcq": 100_000, "emaq": 100_000, "plas": 500_000,
+        "bear": None, "cql": None, "bc": None}
+    # the warm-ups: the authors' 40k in the paper profile, 10k in the quick one
+    for profile, steps in (("quick", 10_000), ("paper", 40_000)):
+        assert settings(profile, "warmup_steps")["bear"] == steps
+        assert settings(profile, "bc_steps")["cql"] == steps
+    assert settings("smoke", "num_random")["cql"] == 2
