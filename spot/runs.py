@@ -266,6 +266,10 @@ class RunDir:
                 raise RunBusy(f"{self.path} is being trained by another process; wait for "
                               "it to finish, or train into another --out")
             _TRAINING.add(key)
+            # What a writer killed mid-write left (`_temporary`'s files): never read, and no
+            # one else writes here while the guard is held.
+            for stale in self.path.glob(".*.tmp"):
+                stale.unlink(missing_ok=True)
             try:
                 yield
             finally:

@@ -236,11 +236,13 @@ def test_kill_minus_nine_inside_a_write_loses_nothing_and_recomputes_nothing(
     kill = kill_points(uninterrupted["writes"])[point]
     assert in_child(lambda: engine(grid), tmp_path / "killed.log", kill) == -signal.SIGKILL
     assert_sound(grid["runs"])  # the half-written file never took the real one's place
+    assert list(grid["runs"].glob("*/.*.tmp"))  # the half-written file is still there
     done = finished(grid["runs"])
     assert len(done) == (0 if kill[0] == "checkpoint.pt" and kill[1] <= 2 else 1)
     log = tmp_path / "writes.log"
     assert in_child(lambda: engine(grid), tmp_path / "rerun.log", log=log) == 0
     assert "damaged" not in (tmp_path / "rerun.log").read_text()
+    assert not list(grid["runs"].glob("*/.*.tmp"))  # and the run that trained again removed it
     assert_untouched(done)
     rewritten = {Path(line.split()[1]) for line in log.read_text().splitlines()}
     assert not rewritten & set(done)
