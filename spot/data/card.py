@@ -225,7 +225,10 @@ climbed through it to 460 to 1e7. So the collapse goes with the snapshot that ma
 the same code and recipe otherwise: the recipe's first SAC run (seed 0) gave a walker that
 rarely falls and a narrow file; D4RL's snapshot, like the second run's, gave a wide one. The
 zoo keeps the seed-0 file as `zoo/walker2d-medium` because its level (59.9) is D4RL's (62.1),
-and ships the other as the variant. Untested: the v2 model's friction. The 5-episode
+and ships the other as the variant. SPOT goes the same way: with the released lambda 0.2,
+which collapses on the recipe's file, one seed on sac1 climbed to 58-78 from 45k steps (mean of
+its last 10 evaluations 63.8 at 100k, one dip to 34), its Q 278 below the data's value
+(`runs/long/spot-walker2d-medium-sac1-s0`). Untested: the v2 model's friction. The 5-episode
 evaluation that picks the medium snapshot is itself a noisy choice: this one's 2,849 became
 1,861 over 1M steps. A stronger constraint holds on the recipe's file: SPOT with lambda 1.0
 scored 63.1 ± 1.1 over 100k steps
