@@ -60,7 +60,13 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from baselines.common import SamplingAgent, argmax_q1, max_over_samples, repeat_states
+from baselines.common import (
+    SamplingAgent,
+    argmax_q1,
+    check_widths,
+    max_over_samples,
+    repeat_states,
+)
 from spot.agents import Batch, register
 from spot.behavior import VAE, BehaviorConfig
 from spot.config import check_at_least, check_positive, check_unit
@@ -117,10 +123,7 @@ class BEARConfig:
                        eval_samples=self.eval_samples, batch_size=self.batch_size)
         if self.kernel not in KERNELS:
             raise ValueError(f"unknown kernel {self.kernel!r}; known: {', '.join(KERNELS)}")
-        if not self.hidden or not self.behavior_hidden or min(
-                (*self.hidden, *self.behavior_hidden)) < 1:
-            raise ValueError(f"hidden widths must be positive, got {self.hidden!r} and "
-                             f"{self.behavior_hidden!r}")
+        check_widths(self)
 
     @property
     def behavior(self) -> BehaviorConfig:
@@ -146,16 +149,6 @@ def mmd(x: Tensor, y: Tensor, kernel: str, sigma: float) -> Tensor:
         return (-distance / (2.0 * sigma)).exp().mean(dim=(-2, -1))
 
     return (mean_k(x, x) + mean_k(y, y) - 2.0 * mean_k(x, y) + 1e-6).sqrt()
-
-
-def policy_samples(actor: TanhGaussianActor, observations: Tensor,
-                   generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-    """One reparameterised sample of pi per row: (max_action tanh(u), u), u = mean + std eps,
-    eps drawn from ``generator`` (None: torch's global one, as `TanhGaussianActor.sample`)."""
-    mean, log_std = actor(observations)
-    noise = torch.randn(mean.shape, dtype=mean.dtype, device=mean.device, generator=generator)
-    u = mean + log_std.exp() * noise
-    return actor.max_action * torch.tanh(u), u
 
 
 @register("bear")
@@ -196,11 +189,11 @@ class BEAR(SamplingAgent):
         with torch.no_grad():
             states = repeat_states(batch.next_observations, c.target_samples)
             next_q = max_over_samples(self.critic_target, states,
-                                      policy_samples(self.actor, states)[0], c.lmbda,
+                                      self.actor.draw(*self.actor(states))[0], c.lmbda,
                                       c.target_samples)
             target = batch.rewards + c.discount * batch.not_dones * next_q
             behavior_u = self.vae.sample_pre_tanh(obs, n, c.latent_clip)[1]
-        actions, u = policy_samples(self.actor, repeat_states(obs, n))  # (K, B n, d)
+        actions, u = self.actor.draw(*self.actor(repeat_states(obs, n)))  # (K, B n, d)
         metrics = regress_critics(self.critic, self.critic_optimizer, batch, target)
 
         divergence = mmd(behavior_u, u.view(members, size, n, -1), c.kernel, c.mmd_sigma)
@@ -232,13 +225,13 @@ class BEAR(SamplingAgent):
         agent's generator (nothing from the training's stream)."""
         n = self.config.eval_samples
         states = repeat_states(observations, n)
-        actions = policy_samples(self.actor, states, self.act_generator)[0]
+        actions = self.actor.draw(*self.actor(states), generator=self.act_generator)[0]
         return argmax_q1(self.critic, states, actions, n)
 
     @torch.no_grad()
     def explore(self, observations: Tensor) -> Tensor:
         """One sample of pi per state."""
-        return policy_samples(self.actor, observations)[0]
+        return self.actor.draw(*self.actor(observations))[0]
 
     def policy_state_dict(self) -> dict:
         """What acting needs: the policy and the critic (Q1 ranks its samples)."""

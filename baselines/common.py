@@ -112,6 +112,11 @@ def check_common(config) -> None:
     check_at_least(0, beta=config.beta)
     check_at_least(1, batch_size=config.batch_size, behavior_steps=config.behavior_steps,
                    behavior_batch_size=config.behavior_batch_size)
+    check_widths(config)
+
+
+def check_widths(config) -> None:
+    """The networks' (``hidden``) and the VAE's (``behavior_hidden``) widths: each positive."""
     if not config.hidden or not config.behavior_hidden or min(
             (*config.hidden, *config.behavior_hidden)) < 1:
         raise ValueError(f"hidden widths must be positive, got {config.hidden!r} and "

@@ -113,11 +113,8 @@ class CQL(SAC):
     def _draw(self, mean: Tensor, log_std: Tensor, n: int) -> tuple[Tensor, Tensor]:
         """n actions per state from pi's Gaussian (mean, log-std (K, B, d)), their log pi:
         (K, B, n, d), (K, B, n)."""
-        mean, log_std = mean.unsqueeze(2), log_std.unsqueeze(2)
-        u = mean + log_std.exp() * torch.randn(*mean.shape[:2], n, mean.shape[-1],
-                                               device=mean.device)
-        return (self.max_action * torch.tanh(u),
-                self.actor.squashed_log_prob(u, mean, log_std))
+        actions, u = self.actor.draw(mean, log_std, n)
+        return actions, self.actor.squashed_log_prob(u, mean.unsqueeze(2), log_std.unsqueeze(2))
 
     def conservative_penalty(self, q_data: Tensor, q_sampled: Tensor,
                              log_densities: Tensor) -> Tensor:
@@ -142,8 +139,7 @@ class CQL(SAC):
 
         # 1. the temperature, on one reparameterised action of pi(s)
         mean, log_std = self.actor(obs)
-        u = mean + log_std.exp() * torch.randn_like(mean)
-        actions = self.max_action * torch.tanh(u)
+        actions, u = self.actor.draw(mean, log_std)
         log_pi = self.actor.squashed_log_prob(u, mean, log_std)
         alpha_loss = -(self.log_alpha * (log_pi.detach() + self.target_entropy).mean(dim=1))
         self.alpha_optimizer.zero_grad(set_to_none=True)

@@ -70,10 +70,13 @@ class VAE(nn.Module):
         return self.decode(state, mean + std * torch.randn_like(std)), mean, std
 
     def decode(self, state, z=None):
+        return self.max_action * torch.tanh(self.decode_raw(state, z))
+
+    def decode_raw(self, state, z=None):
+        """The decoder's output before its tanh (BEAR's MMD compares actions there)."""
         if z is None:
             z = torch.randn((state.shape[0], self.latent_dim), device=state.device).clamp(-0.5, 0.5)
-        a = F.relu(self.d2(F.relu(self.d1(torch.cat([state, z], 1)))))
-        return self.max_action * torch.tanh(self.d3(a))
+        return self.d3(F.relu(self.d2(F.relu(self.d1(torch.cat([state, z], 1))))))
 
 
 class Perturbation(nn.Module):
@@ -185,13 +188,18 @@ def mmd_laplacian(x, y, sigma: float = 20.0):
     return (k(x, x) + k(y, y) - 2 * k(x, y) + 1e-6).sqrt()
 
 
-def bear_step(m: dict, state, action, next_state, reward, not_done, it: int, n: int = 4):
+def vae_step(m: dict, state, action) -> None:
+    """One step of the jointly trained VAE (BCQ's, BEAR's): MSE + 0.5 KL."""
     recon, mean, std = m["vae"](state, action)
     kl = -0.5 * (1 + torch.log(std.pow(2)) - mean.pow(2) - std.pow(2)).mean()
     vae_loss = F.mse_loss(recon, action) + 0.5 * kl
     m["opt_vae"].zero_grad()
     vae_loss.backward()
     m["opt_vae"].step()
+
+
+def bear_step(m: dict, state, action, next_state, reward, not_done, it: int, n: int = 4):
+    vae_step(m, state, action)
     with torch.no_grad():
         repeated = repeat_rows(next_state, 10)
         next_action = m["pi"](repeated)[0]
@@ -204,9 +212,7 @@ def bear_step(m: dict, state, action, next_state, reward, not_done, it: int, n: 
         loss.backward()
         m["opt_" + net.replace("qf", "q")].step()
     with torch.no_grad():  # the VAE's n decoded samples, before their tanh
-        z = torch.randn(state.shape[0] * n, m["vae"].latent_dim).clamp(-0.5, 0.5)
-        h = F.relu(m["vae"].d2(F.relu(m["vae"].d1(torch.cat([repeat_rows(state, n), z], 1)))))
-        raw_vae = m["vae"].d3(h).view(state.shape[0], n, -1)
+        raw_vae = m["vae"].decode_raw(repeat_rows(state, n)).view(state.shape[0], n, -1)
     actor_actions, _, raw_actor = m["pi"](repeat_rows(state, n))
     mmd = mmd_laplacian(raw_vae, raw_actor.view(state.shape[0], n, -1))
     first = actor_actions.view(state.shape[0], n, -1)[:, 0]
@@ -282,12 +288,7 @@ def step(algo: str, m: dict, data: dict, batch: int, device: str, n: int = 10,
                                                    not_done, it)
         return
     if algo == "bcq":
-        recon, mean, std = m["vae"](state, action)
-        kl = -0.5 * (1 + torch.log(std.pow(2)) - mean.pow(2) - std.pow(2)).mean()
-        vae_loss = F.mse_loss(recon, action) + 0.5 * kl
-        m["opt_vae"].zero_grad()
-        vae_loss.backward()
-        m["opt_vae"].step()
+        vae_step(m, state, action)
     with torch.no_grad():
         if algo == "plas":
             next_action = m["vae"].decode(next_state, 2.0 * m["actor_t"](next_state))

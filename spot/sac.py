@@ -54,13 +54,24 @@ class TanhGaussianActor(nn.Module):
         squash = (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
         return gaussian - squash - u.shape[-1] * math.log(self.max_action)
 
-    def sample(self, obs: Tensor, pre_tanh: bool = False):
-        """A reparameterised action and its log-density under the squashed Gaussian; with
-        ``pre_tanh`` also u, the Gaussian sample before the squashing (BEAR's MMD)."""
+    def draw(self, mean: Tensor, log_std: Tensor, n: int | None = None,
+             generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """Reparameterised draws from the Gaussian (mean, log-std) of `forward`: the actions
+        max_action tanh(u) and u itself, the sample before the squashing (BEAR's MMD); one per
+        state, or with ``n`` n per state, (K, B, n, d). The noise comes from ``generator``
+        (None: torch's global one)."""
+        if n is not None:
+            mean, log_std = mean.unsqueeze(2), log_std.unsqueeze(2)
+        shape = (*mean.shape[:2], n, mean.shape[-1]) if n is not None else mean.shape
+        noise = torch.randn(shape, dtype=mean.dtype, device=mean.device, generator=generator)
+        u = mean + log_std.exp() * noise
+        return self.max_action * torch.tanh(u), u
+
+    def sample(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """A reparameterised action and its log-density under the squashed Gaussian."""
         mean, log_std = self(obs)
-        u = mean + log_std.exp() * torch.randn_like(mean)
-        action, log_prob = self.max_action * torch.tanh(u), self.squashed_log_prob(u, mean, log_std)
-        return (action, log_prob, u) if pre_tanh else (action, log_prob)
+        action, u = self.draw(mean, log_std)
+        return action, self.squashed_log_prob(u, mean, log_std)
 
     def log_prob(self, obs: Tensor, actions: Tensor, mean_bound: float | None = None,
                  clip: float = 1e-6) -> Tensor:
