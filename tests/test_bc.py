@@ -7,9 +7,10 @@ import torch
 import torch.nn.functional as F
 
 from baselines.bc import BC, BCConfig
-from spot.config import config_from_dict
-from spot.errors import SpotError
-from spot.train import TrainConfig, Trainer, resolve_config
+from tests.agent_checks import (
+    assert_refused_in_one_line,
+    resumed_metrics_header,
+)
 from tests.test_reference_equivalence import (
     ACT,
     HIDDEN,
@@ -62,19 +63,10 @@ def test_the_update_matches_a_conventional_bc_step_for_step():
     ("alpha", 2.5, "unknown key 'alpha'"),
 ])
 def test_a_bad_knob_is_refused_in_one_line(key, value, message):
-    with pytest.raises(SpotError, match=message) as error:
-        config_from_dict(BCConfig, {key: value}, "bc config")
-    assert "\n" not in str(error.value)
+    assert_refused_in_one_line(BCConfig, key, value, message)
 
 
 def test_a_paused_run_resumes_to_the_uninterrupted_result(tmp_path):
-    config = resolve_config(TrainConfig(algo="bc", dataset="zoo/hopper-random",
-                                        dataset_size=3000, steps=400, eval_every=100,
-                                        eval_episodes=2, log_every=100), {"hidden": [32, 32]})
-    Trainer(config, tmp_path / "whole", progress=False).fit()
-    assert Trainer(config, tmp_path / "paused", progress=False, stop_at=200).fit()[
-        "status"] == "paused"
-    Trainer(config, tmp_path / "paused", progress=False).fit()
-    whole = (tmp_path / "whole" / "metrics.csv").read_text()
-    assert (tmp_path / "paused" / "metrics.csv").read_text() == whole
-    assert "bc_loss" in whole.splitlines()[0] and "eval_score" in whole.splitlines()[0]
+    header = resumed_metrics_header(tmp_path, "bc", {"hidden": [32, 32]}, steps=400,
+                                    stop_at=200)
+    assert "bc_loss" in header and "eval_score" in header

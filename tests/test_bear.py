@@ -12,9 +12,12 @@ import pytest
 import torch
 
 from baselines.bear import BEAR, BEARConfig, mmd
-from spot.config import config_from_dict
-from spot.errors import SpotError
-from spot.train import TrainConfig, Trainer, resolve_config
+from spot.train import TrainConfig, resolve_config
+from tests.agent_checks import (
+    assert_cli_refuses,
+    assert_refused_in_one_line,
+    resumed_metrics_header,
+)
 from tests.test_reference_equivalence import (
     ACT,
     BATCH,
@@ -326,23 +329,13 @@ def test_the_update_matches_the_authors_formulation(kernel, critic_lr):
     ("target_mmd", 0.05, "unknown key 'target_mmd'"),
 ])
 def test_a_bad_knob_is_refused_in_one_line(key, value, message):
-    with pytest.raises(SpotError, match=message) as error:
-        config_from_dict(BEARConfig, {key: value}, "bear config")
-    assert "\n" not in str(error.value)
+    assert_refused_in_one_line(BEARConfig, key, value, message)
 
 
 def test_the_cli_refuses_a_bad_knob_before_any_training(tmp_path, capsys):
-    from spot.cli import main
-
-    out = tmp_path / "run"
     for setting, message in (("eps=-1", "eps must be at least 0"),
                              ("kernel=cosine", "unknown kernel 'cosine'")):
-        assert main(["train", "--algo", "bear", "--dataset", "zoo/hopper-random", "--size",
-                     "3000", "--steps", "10", "--set", setting, "--out", str(out),
-                     "--quiet"]) == 2
-        err = capsys.readouterr().err
-        assert message in err and len(err.strip().splitlines()) == 1
-        assert not out.exists()
+        assert_cli_refuses(tmp_path, capsys, "bear", setting, message)
 
 
 @pytest.mark.parametrize("dataset, kernel, sigma", [
@@ -363,15 +356,6 @@ def test_a_paused_run_resumes_to_the_uninterrupted_result(tmp_path):
     as the whole one does."""
     agent = {"hidden": [32, 32], "behavior_hidden": [32, 32], "eval_samples": 20,
              "warmup_steps": 150, "batch_size": 64}
-    config = resolve_config(TrainConfig(algo="bear", dataset="zoo/hopper-random",
-                                        dataset_size=3000, steps=200, eval_every=100,
-                                        eval_episodes=2, log_every=100), agent)
-    Trainer(config, tmp_path / "whole", progress=False).fit()
-    assert Trainer(config, tmp_path / "paused", progress=False, stop_at=100).fit()[
-        "status"] == "paused"
-    Trainer(config, tmp_path / "paused", progress=False).fit()
-    whole = (tmp_path / "whole" / "metrics.csv").read_text()
-    assert (tmp_path / "paused" / "metrics.csv").read_text() == whole
-    header = whole.splitlines()[0]
+    header = resumed_metrics_header(tmp_path, "bear", agent, steps=200, stop_at=100)
     assert all(key in header for key in ("mmd", "alpha", "vae_loss", "eval_score"))
 

@@ -12,9 +12,11 @@ from torch.distributions import Normal
 from torch.distributions.transforms import TanhTransform
 
 from baselines.cql import CQL, CQLConfig
-from spot.config import config_from_dict
-from spot.errors import SpotError
-from spot.train import TrainConfig, Trainer, resolve_config
+from tests.agent_checks import (
+    assert_cli_refuses,
+    assert_refused_in_one_line,
+    resumed_metrics_header,
+)
 from tests.test_reference_equivalence import (
     ACT,
     BATCH,
@@ -261,36 +263,18 @@ def test_antmaze_gets_the_authors_lagrange_and_reward_map():
     ("alpha", 2.5, "unknown key 'alpha'"),
 ])
 def test_a_bad_knob_is_refused_in_one_line(key, value, message):
-    with pytest.raises(SpotError, match=message) as error:
-        config_from_dict(CQLConfig, {key: value}, "cql config")
-    assert "\n" not in str(error.value)
+    assert_refused_in_one_line(CQLConfig, key, value, message)
 
 
 def test_a_paused_run_resumes_to_the_uninterrupted_result(tmp_path):
     """Every piece of state is in the checkpoint (the temperature, the Lagrange multiplier and
     their optimisers): paused and resumed, a run ends as one trained straight through."""
     agent = {"hidden": [32, 32], "num_random": 3, "bc_steps": 150, "lagrange_threshold": 1.0}
-    config = resolve_config(TrainConfig(algo="cql", dataset="zoo/hopper-random",
-                                        dataset_size=3000, steps=300, eval_every=100,
-                                        eval_episodes=2, log_every=100), agent)
-    Trainer(config, tmp_path / "whole", progress=False).fit()
-    assert Trainer(config, tmp_path / "paused", progress=False, stop_at=200).fit()[
-        "status"] == "paused"
-    Trainer(config, tmp_path / "paused", progress=False).fit()
-    whole = (tmp_path / "whole" / "metrics.csv").read_text()
-    assert (tmp_path / "paused" / "metrics.csv").read_text() == whole
-    header = whole.splitlines()[0]
+    header = resumed_metrics_header(tmp_path, "cql", agent, steps=300, stop_at=200)
     assert "cql_penalty" in header and "alpha_prime" in header and "eval_score" in header
 
 
 def test_the_cli_refuses_a_bad_knob_before_any_training(tmp_path, capsys):
-    from spot.cli import main
-
-    out = tmp_path / "run"
-    assert main(["train", "--algo", "cql", "--dataset", "zoo/hopper-random", "--size", "3000",
-                 "--steps", "10", "--set", "min_q_weight=-1", "--out", str(out),
-                 "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "min_q_weight must be at least 0" in err and len(err.strip().splitlines()) == 1
-    assert not out.exists()
+    assert_cli_refuses(tmp_path, capsys, "cql", "min_q_weight=-1",
+                       "min_q_weight must be at least 0")
 

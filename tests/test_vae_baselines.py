@@ -17,9 +17,11 @@ from baselines.bcq import BCQ, BCQConfig
 from baselines.common import argmax_q1, max_over_samples, repeat_states, soft_clipped
 from baselines.emaq import EMaQ, EMaQConfig
 from baselines.plas import PLAS, PLASConfig
-from spot.config import config_from_dict
-from spot.errors import SpotError
-from spot.train import TrainConfig, Trainer, resolve_config
+from tests.agent_checks import (
+    assert_cli_refuses,
+    assert_refused_in_one_line,
+    resumed_metrics_header,
+)
 from tests.test_reference_equivalence import (
     ACT,
     BATCH,
@@ -152,23 +154,12 @@ def test_plas_actor_gradient_never_reaches_the_vae():
 ])
 def test_a_knob_out_of_range_is_refused_in_one_line(algo, key, value, message):
     cls = {"bcq": BCQConfig, "emaq": EMaQConfig, "plas": PLASConfig}[algo]
-    with pytest.raises(SpotError, match=message) as error:
-        config_from_dict(cls, {key: value}, f"{algo} config")
-    assert "\n" not in str(error.value)
+    assert_refused_in_one_line(cls, key, value, message)
 
 
 def test_the_cli_refuses_a_bad_knob_before_any_training(tmp_path, capsys):
-    from spot.cli import main
-
-    out = tmp_path / "run"
-    assert main(["train", "--algo", "bcq", "--dataset", "zoo/hopper-random", "--size", "3000",
-                 "--steps", "10", "--set", "phi=-1", "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "phi must be at least 0" in err and len(err.strip().splitlines()) == 1
-    assert not out.exists()
-    assert main(["train", "--algo", "emaq", "--dataset", "zoo/hopper-random", "--steps", "10",
-                 "--set", "sample=3", "--out", str(out), "--quiet"]) == 2
-    assert "unknown key 'sample'" in capsys.readouterr().err
+    assert_cli_refuses(tmp_path, capsys, "bcq", "phi=-1", "phi must be at least 0")
+    assert_cli_refuses(tmp_path, capsys, "emaq", "sample=3", "unknown key 'sample'")
 
 
 # ---- EMaQ with N = 10 is BCQ with Phi = 0 -----------------------------------------------------
@@ -381,16 +372,8 @@ def test_a_paused_run_resumes_to_the_uninterrupted_result(tmp_path, algo, settin
     agent = {"hidden": [32, 32], "behavior_hidden": [32, 32], "behavior_steps": 200} | settings
     if algo == "bcq":
         agent["eval_samples"] = 20
-    config = resolve_config(TrainConfig(algo=algo, dataset="zoo/hopper-random",
-                                        dataset_size=3000, steps=400, eval_every=100,
-                                        eval_episodes=2, log_every=100), agent)
-    Trainer(config, tmp_path / "whole", progress=False).fit()
-    assert Trainer(config, tmp_path / "paused", progress=False, stop_at=200).fit()[
-        "status"] == "paused"
-    Trainer(config, tmp_path / "paused", progress=False).fit()
-    whole = (tmp_path / "whole" / "metrics.csv").read_text()
-    assert (tmp_path / "paused" / "metrics.csv").read_text() == whole
-    assert "eval_score" in whole.splitlines()[0]
+    header = resumed_metrics_header(tmp_path, algo, agent, steps=400, stop_at=200)
+    assert "eval_score" in header
 
 
 def test_the_baselines_spec_gives_each_method_its_own_behaviour_schedule():
