@@ -70,6 +70,11 @@ class BCQConfig(VAESettings):
         check_at_least(1, target_samples=self.target_samples, eval_samples=self.eval_samples)
         check_positive(actor_lr=self.actor_lr, latent_clip=self.latent_clip)
 
+    @property
+    def prefits_behavior(self) -> bool:
+        """Whether the VAE is fitted before the gradient steps (not trained jointly)."""
+        return not self.joint_vae
+
 
 @register("bcq")
 class BCQ(SamplingAgent):

@@ -50,6 +50,7 @@ from spot.td3 import regress_critics
 
 @dataclass
 class EMaQConfig(VAESettings):
+    prefits_behavior = True  # its frozen VAE is fitted before the gradient steps
     samples: int = 10  # N, the constraint knob
     eval_samples: int | None = None  # candidates when acting; None: N
     lmbda: float = 0.75  # soft clipped double Q

@@ -43,6 +43,7 @@ from spot.td3 import regress_critics
 
 @dataclass
 class PLASConfig(VAESettings):
+    prefits_behavior = True  # its frozen VAE is fitted before the gradient steps
     max_latent_action: float = 2.0  # the latent policy's bound, the constraint knob
     phi: float = 0.0  # PLAS-P's perturbation bound (not times max_action); 0: PLAS
     lmbda: float = 0.75  # soft clipped double Q

@@ -136,6 +136,8 @@ class SPOTConfig:
         return BehaviorConfig(self.behavior_model, self.behavior_hidden, self.behavior_steps,
                               self.behavior_lr, self.behavior_batch_size, self.beta)
 
+    prefits_behavior = True  # the behaviour model is fitted before the gradient steps
+
     @classmethod
     def defaults_for(cls, dataset: str) -> dict:
         """The released config's settings for a dataset (an id, a file's path, a Minari

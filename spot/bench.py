@@ -26,8 +26,9 @@ from spot.behavior import BehaviorConfig, make_behavior_model
 from spot.config import PRECISIONS, config_from_dict
 from spot.envs import env_info, make_env
 from spot.errors import SpotError
+from spot.machine import LOADED_COMMIT, processor
 from spot.nets import adam
-from spot.train import LOADED_COMMIT, Trainer, autocast, processor, update_context
+from spot.train import Trainer, autocast, update_context
 
 
 @dataclass

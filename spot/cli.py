@@ -9,6 +9,7 @@ import sys
 
 from spot.config import COMPILE_MODES, PRECISIONS
 from spot.errors import SpotError
+from spot.executors import EXECUTORS
 
 
 def _default_out(args: argparse.Namespace, digest: str) -> str:
@@ -100,14 +101,22 @@ def _seeds(text: str) -> list[int]:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from spot.report import build_report
-    from spot.sweep import expand, load_spec, run_grid, select
+    from spot.spec import load_spec
+    from spot.sweep import expand, run_grid, select
     from spot.train import check_device
 
-    check_device(args.device)
     spec = load_spec(args.name)
     cells = select(expand(spec, spec.profile(args.profile), args.members, args.device),
                    args.datasets, args.methods, args.seeds)
-    counts = run_grid(cells, executor=args.executor, jobs=args.jobs)
+    if args.plan:
+        from spot.plan import plan
+
+        print(plan(cells, spec.name, args.profile, args.device))
+        return 0
+    check_device(args.device)
+    options = {"address": args.address, "cpus_per_run": args.cpus_per_run,
+               "gpus_per_run": args.gpus_per_run, "retries": args.retries}
+    counts = run_grid(cells, executor=args.executor, jobs=args.jobs, options=options)
     out = build_report(spec, args.profile, members=args.members)
     print(f"report: {out / 'report.md'}")
     if away := counts["elsewhere"]:
@@ -122,7 +131,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     import contextlib
 
     from spot.report import build_report
-    from spot.sweep import expand, load_spec, restore_metrics, runs_root
+    from spot.spec import load_spec
+    from spot.sweep import expand, restore_metrics, runs_root
 
     spec = load_spec(args.name)
     cells = expand(spec, spec.profile(args.profile), args.members)
@@ -408,8 +418,22 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce = commands.add_parser("reproduce", help="run a paper table's grid and report it")
     reproduce.add_argument("name", help="a spec in reproductions/, e.g. table7")
     reproduce.add_argument("--profile", default="quick", choices=("smoke", "quick", "paper"))
-    reproduce.add_argument("--executor", default="local", choices=("local", "process"))
-    reproduce.add_argument("--jobs", type=int, default=1)
+    reproduce.add_argument("--executor", default="local", choices=EXECUTORS,
+                           help="local: one run at a time here; process: --jobs runs at once "
+                                "here; ray: on a Ray cluster (pip install -e '.[ray]')")
+    reproduce.add_argument("--jobs", type=int, default=1, help="runs at once (process)")
+    reproduce.add_argument("--address", help="ray: the cluster's head (host:port, or auto); "
+                                             "default: a local Ray instance on this machine")
+    reproduce.add_argument("--cpus-per-run", type=float, metavar="C",
+                           help="ray: CPUs each run asks for (default 1; also its threads)")
+    reproduce.add_argument("--gpus-per-run", type=float, metavar="G",
+                           help="ray: GPUs each run asks for (default 0; 0.25 lets 4 runs "
+                                "share one)")
+    reproduce.add_argument("--retries", type=int,
+                           help="ray: times a run whose worker died is retried from its "
+                                "checkpoint before it is recorded as failed (default 2)")
+    reproduce.add_argument("--plan", action="store_true",
+                           help="print the grid's runs and their estimated cost; train nothing")
     reproduce.add_argument("--device", default="cpu",
                            help="where the runs train (cpu, cuda); not part of a run's identity")
     reproduce.add_argument("--members", type=int, metavar="K",

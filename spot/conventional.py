@@ -33,8 +33,9 @@ from spot import data
 from spot.data.scores import normalize
 from spot.envs import env_info, make_env
 from spot.errors import SpotError
+from spot.machine import LOADED_COMMIT, machine
 from spot.runs import RunDir, atomic_torch_save, atomic_write_text
-from spot.train import LOADED_COMMIT, machine, metrics_csv, probe_indices
+from spot.train import metrics_csv, probe_indices
 
 
 @dataclass

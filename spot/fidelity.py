@@ -323,7 +323,7 @@ def _bootstrap_rows(check: FidelityCheck, frame: pd.DataFrame) -> list[str]:
 def build_report(check: FidelityCheck, out: Path, horizon: int | None = None) -> Path:
     """``report.md``, ``curves.png`` and ``summary.json`` from the run directories alone."""
     from spot import data
-    from spot.train import cpu_label
+    from spot.machine import cpu_label
 
     horizon = horizon or check.steps
     dataset = data.load(check.dataset, size=check.dataset_size, progress=False)

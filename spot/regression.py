@@ -18,8 +18,10 @@ import tempfile
 from unittest import mock
 
 from spot.errors import SpotError
+from spot.paths import REPRODUCTIONS
 from spot.runs import atomic_write_text
-from spot.sweep import REPRODUCTIONS, expand, load_spec, run_grid
+from spot.spec import load_spec
+from spot.sweep import expand, run_grid
 
 
 def check_regression(name: str = "regression", profile: str = "smoke", executor: str = "local",

@@ -24,7 +24,8 @@ import pytest
 
 from spot.cli import main
 from spot.runs import RunDir
-from spot.sweep import expand, load_spec, run_grid
+from spot.spec import load_spec
+from spot.sweep import expand, run_grid
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux",
                                 reason="forks the engine and reads /proc/self/fd")

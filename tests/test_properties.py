@@ -32,7 +32,7 @@ from spot.data.d4rl import ROW_KEYS
 from spot.data.dataset import FLAG_KEYS, REQUIRED_KEYS
 from spot.errors import DatasetError, SpotError
 from spot.paths import REPRODUCTIONS
-from spot.sweep import PROFILE_KEYS, PROFILES, SPEC_KEYS, load_spec
+from spot.spec import PROFILE_KEYS, PROFILES, SPEC_KEYS, load_spec
 
 # Few examples, no deadline (two busy cores), no example database left in the tree.
 SETTINGS = dict(deadline=None, database=None,

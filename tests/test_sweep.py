@@ -15,9 +15,11 @@ from pathlib import Path
 
 import pytest
 
+from spot import executors
 from spot.cli import main
 from spot.errors import SpotError
-from spot.sweep import expand, load_spec
+from spot.spec import load_spec
+from spot.sweep import expand
 
 TINY = """
 name: tiny
@@ -300,7 +302,7 @@ def test_failed_run_is_reported_and_the_grid_goes_on(tiny_spec, monkeypatch):
 
     spec = load_spec(str(tiny_spec))
     cells = expand(spec, spec.profile("smoke"))
-    real = sweep._train_cell
+    real = executors.train_cell
 
     def flaky(config, run_dir, threads):
         if config["agent"]["alpha"] == 10.0 and config["train"]["seed"] == 1:
@@ -308,7 +310,7 @@ def test_failed_run_is_reported_and_the_grid_goes_on(tiny_spec, monkeypatch):
             return real(raise_in, run_dir, threads)
         return real(config, run_dir, threads)
 
-    monkeypatch.setattr(sweep, "_train_cell", flaky)
+    monkeypatch.setattr(executors, "train_cell", flaky)
     counts = sweep.run_grid(cells)
     assert counts == {"done": 3, "running": 0, "failed": 1, "elsewhere": 0}
     from spot.report import build_report
@@ -340,9 +342,9 @@ def test_a_dead_worker_fails_its_runs_and_the_grid_goes_on(tiny_spec, monkeypatc
 
     spec = load_spec(str(tiny_spec))
     cells = [c for c in expand(spec, spec.profile("smoke")) if not c.skipped]
-    monkeypatch.setattr(sweep, "_train_cell", _die_or_wait)
-    pools, start_workers = [], sweep._start_workers
-    monkeypatch.setattr(sweep, "_start_workers",
+    monkeypatch.setattr(executors, "train_cell", _die_or_wait)
+    pools, start_workers = [], executors._start_workers
+    monkeypatch.setattr(executors, "_start_workers",
                         lambda pool, n: pools.append(n) or start_workers(pool, n))
     counts = sweep.run_grid(cells, executor="process", jobs=2, heartbeat_s=60)
     assert pools == [2, 2]  # each pool started its workers before its runs
@@ -354,10 +356,9 @@ def test_a_dead_worker_fails_its_runs_and_the_grid_goes_on(tiny_spec, monkeypatc
 
 
 def test_the_process_executor_starts_every_worker_before_the_first_run():
-    from spot import sweep
 
     with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
-        assert len(sweep._start_workers(pool, 2)) == 2
+        assert len(executors._start_workers(pool, 2)) == 2
 
 
 def test_workers_that_die_as_they_start_stop_the_grid_after_three_pools(tiny_spec,
@@ -374,7 +375,7 @@ def test_workers_that_die_as_they_start_stop_the_grid_after_three_pools(tiny_spe
         pools.append(workers)
         raise BrokenProcessPool("a worker died")
 
-    monkeypatch.setattr(sweep, "_start_workers", die)
+    monkeypatch.setattr(executors, "_start_workers", die)
     with pytest.raises(SpotError, match="died as they started, 3 times"):
         sweep.run_grid(cells, executor="process", jobs=2)
     assert pools == [2, 2, 2] and [c.status for c in cells] == ["pending", "pending"]
@@ -558,13 +559,12 @@ def test_a_run_another_engine_trains_is_skipped_not_failed(tiny_spec, capsys):
 
 
 def test_a_run_another_engine_finished_meanwhile_is_done_and_not_trained_here(tiny_spec):
-    from spot import sweep
 
     spec = load_spec(str(tiny_spec))
     cell = expand(spec, spec.profile("smoke"))[0]
     fake_result(cell.run_dir, 42.0)  # finished after this engine listed it as to do
     (cell.run_dir / "failed.json").write_text('{"reason": "an earlier attempt"}')
-    result = sweep._train_cell(cell.config, str(cell.run_dir), threads=1)
+    result = executors.train_cell(cell.config, str(cell.run_dir), threads=1)
     assert result["normalized_score"] == 42.0 and result["trained_here"] is False
     assert (cell.run_dir / "failed.json").exists()  # not this attempt's to clear
 
@@ -585,7 +585,7 @@ def test_a_run_another_engine_finishes_is_counted_done_at_once(tiny_spec, monkey
         fake_result(cells[1].run_dir, 7.0)  # the other engine, meanwhile
         return {"status": "finished", "normalized_score": 1.0}
 
-    monkeypatch.setattr(sweep, "_train_cell", train)
+    monkeypatch.setattr(executors, "train_cell", train)
     clock = itertools.count(step=600)  # ten minutes a reading: a run left in shows in the ETA
     monkeypatch.setattr(sweep.time, "monotonic", lambda: next(clock))
     stream = io.StringIO()
@@ -618,7 +618,7 @@ def test_a_run_another_engine_finishes_as_this_one_starts_it_is_counted_once(tin
         fake_result(cells[1].run_dir, 7.0)  # the other engine, between the check and the guard
         return {**sweep.RunDir(run_dir).result(), "trained_here": False}
 
-    monkeypatch.setattr(sweep, "_train_cell", train)
+    monkeypatch.setattr(executors, "train_cell", train)
     stream = io.StringIO()
     counts = sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)
     assert counts == {"done": 2, "running": 0, "failed": 0, "elsewhere": 0}
@@ -643,7 +643,7 @@ def test_a_run_found_training_elsewhere_is_counted_done_once_it_finishes(tiny_sp
         fake_result(cells[0].run_dir, 7.0)  # the other engine finishes it meanwhile
         return {"status": "finished", "normalized_score": 1.0}
 
-    monkeypatch.setattr(sweep, "_train_cell", train)
+    monkeypatch.setattr(executors, "train_cell", train)
     stream = io.StringIO()
     counts = sweep.run_grid(cells, stream=stream, threads=1, heartbeat_s=3600)
     assert counts == {"done": 2, "running": 0, "failed": 0, "elsewhere": 0}

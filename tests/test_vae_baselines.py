@@ -377,7 +377,8 @@ def test_a_paused_run_resumes_to_the_uninterrupted_result(tmp_path, algo, settin
 
 
 def test_the_baselines_spec_gives_each_method_its_own_behaviour_schedule():
-    from spot.sweep import expand, load_spec
+    from spot.spec import load_spec
+    from spot.sweep import expand
 
     spec = load_spec("baselines")
     for profile in ("smoke", "quick", "paper"):

@@ -926,7 +926,7 @@ def _ship_actions(dataset_id: str, family: str, progress: bool) -> dict:
 def _made_on() -> dict:
     """Where a file was made: the code and the CPU (a rollout's floats round by the CPU's
     vector instructions, so another CPU kind can make another file of the same recipe)."""
-    from spot.train import LOADED_COMMIT, machine
+    from spot.machine import LOADED_COMMIT, machine
 
     here = machine()
     return {"commit": LOADED_COMMIT} | {key: here[key] for key in ("processor", "cpu_capability")}
@@ -960,7 +960,7 @@ def verify(progress: bool = True) -> list[str]:
         differ = [key for key, value in expected.items() if key in actual and not (
             actual[key] == value or isinstance(value, float) and np.isclose(value, actual[key]))]
         if differ == ["checksum"]:
-            from spot.train import cpu_label
+            from spot.machine import cpu_label
 
             made_on, here = expected.get("made_on", {}), _made_on()
             recorded_on = cpu_label(made_on) or "a machine the manifest does not name"

@@ -15,8 +15,10 @@ import jinja2
 import numpy as np
 import pandas as pd
 
+from spot.paths import REPRODUCTIONS
 from spot.runs import RunDir, atomic_write_bytes, atomic_write_text
-from spot.sweep import REPRODUCTIONS, Spec, expand, paper_rows, read_paper_table
+from spot.spec import Spec, paper_rows, read_paper_table
+from spot.sweep import expand
 
 TEMPLATES = jinja2.Environment(
     loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"),
@@ -181,7 +183,7 @@ def _progress(run_dir: Path, config: dict, member: int = 0) -> str | None:
 
 
 def _machine_line(machine: dict) -> str:
-    from spot.train import cpu_label
+    from spot.machine import cpu_label
 
     threads = machine.get("threads")
     parts = [machine.get("platform"), cpu_label(machine),
