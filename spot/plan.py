@@ -30,6 +30,18 @@ class Group:
     steps_left: int = 0
     fits: set = dataclasses.field(default_factory=set)  # behaviour models still to fit
     config: dict | None = None
+    rate: float | None = None  # gradient steps/s, once measured
+    fit_rate: float | None = None  # behaviour-fit steps/s (of its last model), once measured
+    seconds: float | None = None  # the time of what is left, once measured
+
+    def price(self, device: str, rates: dict) -> None:
+        """Measure the rates (once per kind of learner in ``rates``) and time what is left:
+        the gradient steps and each behaviour model still to fit."""
+        self.rate = _step_rate(self, device, rates)
+        self.seconds = self.steps_left / self.rate
+        for _, behavior, _, _, members in self.fits:
+            self.fit_rate = _fit_rate(self.env, behavior, members, device, rates)
+            self.seconds += behavior[2] / self.fit_rate  # BehaviorConfig.steps
 
 
 def _family(cell: Cell) -> str:
@@ -93,14 +105,9 @@ def _fit_rate(env: str, behavior: tuple, members: int, device: str, rates: dict)
     return rates[key]
 
 
-def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str:
-    """The plan of a grid as text (the ``--plan`` output)."""
-    import torch
-
-    from spot.envs import ENVS
-    from spot.machine import cpu_label, machine
-
-    torch.set_num_threads(1)
+def tally(cells: list[Cell]) -> tuple[dict, Counter, Counter, dict[tuple, Group]]:
+    """The grid's runs (one cell each), their statuses, the cells that cannot run (by why),
+    and the runs left to train grouped by method and environment."""
     runs: dict = {}
     skipped = Counter()
     for cell in cells:
@@ -127,6 +134,18 @@ def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str
                 and not RunDir(cell.run_dir).checkpoint_path.is_file()):
             fitted.add(fit)
             group.fits.add(fit)
+    return runs, status, skipped, groups
+
+
+def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str:
+    """The plan of a grid as text (the ``--plan`` output)."""
+    import torch
+
+    from spot.envs import ENVS
+    from spot.machine import cpu_label, machine
+
+    torch.set_num_threads(1)
+    runs, status, skipped, groups = tally(cells)
     members = {cell.config["train"]["members"] for cell in runs.values()}
     packed = f"{max(members)} seeds a run" if members and max(members) > 1 else "one seed a run"
     lines = [f"{name}, profile {profile}: {len(runs)} runs ({packed}); "
@@ -151,20 +170,17 @@ def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str
             unknown.append(f"{group.method} on {group.env} ({group.runs} runs): no "
                            f"{group.env} environment here yet")
             continue
-        rate = _step_rate(group, device, rates)
-        seconds = group.steps_left / rate
-        fit_rate = None
-        for _, behavior, _, _, run_members in group.fits:
-            fit_rate = _fit_rate(group.env, behavior, run_members, device, rates)
-            seconds += behavior[2] / fit_rate  # BehaviorConfig.steps
-        total += seconds / 3600
-        values = [f"{group.runs}", f"{group.steps_left:,}", f"{rate:.1f}",
+        group.price(device, rates)
+        total += group.seconds / 3600
+        values = [f"{group.runs}", f"{group.steps_left:,}", f"{group.rate:.1f}",
                   f"{len(group.fits)}" if group.fits else "-",
-                  f"{fit_rate:.1f}" if fit_rate else "-", f"{seconds / 3600:.1f}"]
+                  f"{group.fit_rate:.1f}" if group.fits else "-",
+                  f"{group.seconds / 3600:.1f}"]
         lines.append(f"  {group.method:<{width}} {group.env:<12} "
                      + " ".join(f"{v:>11}" for v in values))
     totals = [f"{sum(g.runs for g in groups.values())}",
-              f"{sum(g.steps_left for g in groups.values()):,}", "", f"{len(fitted)}", "",
+              f"{sum(g.steps_left for g in groups.values()):,}", "",
+              f"{sum(len(g.fits) for g in groups.values())}", "",
               f"{total:.1f}"]
     lines.append(f"  {'total':<{width}} {'':<12} " + " ".join(f"{v:>11}" for v in totals))
     lines += [f"  not estimated: {line}" for line in unknown]

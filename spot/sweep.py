@@ -102,7 +102,7 @@ def expand(spec: Spec, profile: Profile, members: int | None = None,
     the profile's packing of seeds into runs; ``device`` is where they train, which does not
     change their run directories."""
     from spot.agents import algorithm
-    from spot.train import TrainConfig, resolve_config
+    from spot.config import TrainConfig, resolve_config
 
     groups = seed_groups(profile.seeds, profile.members if members is None else members,
                          f"{spec.name} profile {profile.name}")

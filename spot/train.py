@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import dataclasses
 import datetime
 import hashlib
 import io
@@ -20,7 +19,6 @@ import random
 import sys
 import time
 import zipfile
-from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -30,7 +28,7 @@ from tqdm import tqdm
 
 from spot import data
 from spot.agents import Batch, algorithm
-from spot.config import PRECISIONS, config_from_dict
+from spot.config import TrainConfig, config_from_dict, resolve_config  # noqa: F401 - re-exported
 from spot.data.scores import D4RL_REF_SCORES, normalize
 from spot.envs import ENVS, env_info
 from spot.errors import SpotError
@@ -39,71 +37,6 @@ from spot.machine import LOADED_COMMIT, machine
 from spot.normalization import StateNormalizer
 from spot.online import BUFFER_FIELDS, EnvironmentFeed, ReplayBuffer
 from spot.runs import RunDir, atomic_torch_save, atomic_write_text, warn_damaged
-
-
-@dataclass
-class TrainConfig:
-    """How a run trains. Offline runs learn from ``dataset``; online runs (``online=True``)
-    step one ``env`` per member into a replay buffer, after ``random_steps`` uniform-random
-    actions, and count ``steps`` in environment steps (one update per step)."""
-
-    algo: str
-    dataset: str | None = None
-    env: str | None = None
-    dataset_size: int | None = None
-    view: str = "qlearning"
-    steps: int = 1_000_000
-    seed: int = 0
-    members: int = 1
-    eval_every: int = 5000
-    eval_episodes: int = 10
-    eval_stochastic: bool = False
-    log_every: int = 1000
-    checkpoint_every: int | None = None
-    snapshot_every: int | None = None
-    device: str = "cpu"
-    divergence_threshold: float = 1e6
-    online: bool = False
-    random_steps: int = 0
-    buffer_capacity: int | None = None
-    init_from: str | None = None  # fine-tuning: the offline run whose final state starts this one
-    # "bf16": the updates under bfloat16 autocast (opt-in; evaluation, the behaviour model's
-    # fit and SPOT's density penalty stay float32). Unmeasured for speed and scores so far.
-    precision: str = "fp32"
-    # Offline runs: at every evaluation, Q1 on ``probe_size`` fixed dataset pairs and the
-    # policy's squared distance to their actions (`probe_indices`); 0 records neither.
-    probe_size: int = 0
-
-    def __post_init__(self):
-        if self.precision not in PRECISIONS:
-            raise SpotError(f"unknown precision {self.precision!r}; known: "
-                            f"{', '.join(PRECISIONS)}")
-        for name in ("steps", "members", "eval_every", "eval_episodes", "log_every"):
-            if getattr(self, name) < 1:
-                raise SpotError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if (self.dataset is None) == (self.env is None):
-            raise SpotError("a run needs exactly one of a dataset or (online) an env")
-        if self.env is not None and not self.online:
-            raise SpotError("a run without a dataset must be online")
-        if self.probe_size < 0 or (self.probe_size and self.online):
-            raise SpotError(f"probe_size must be 0, or positive for an offline run; got "
-                            f"{self.probe_size}")
-
-    @property
-    def member_seeds(self) -> list[int]:
-        return [self.seed + k for k in range(self.members)]
-
-
-def resolve_config(train: TrainConfig, agent_overrides: dict | None = None) -> dict:
-    """The full config of a run: trainer settings and the algorithm's config, with the paper's
-    defaults, then the dataset's own defaults (SPOT's per-dataset lambda), then overrides."""
-    agent_cls = algorithm(train.algo)
-    values = {}
-    if train.dataset and hasattr(agent_cls.Config, "defaults_for"):
-        values = agent_cls.Config.defaults_for(train.dataset)
-    values |= agent_overrides or {}
-    agent_config = config_from_dict(agent_cls.Config, values, f"{train.algo} config")
-    return {"train": dataclasses.asdict(train), "agent": dataclasses.asdict(agent_config)}
 
 
 def _rng_state() -> dict:

@@ -866,3 +866,17 @@ def test_the_smoke_report_gives_no_difference_from_the_paper(tiny_spec, monkeypa
         assert ("on the same rows" in markdown) is compared
         assert ("no difference is given" in markdown) is not compared
         assert ("differences from the paper mix" in markdown) is compared
+
+
+def test_building_a_report_never_imports_the_trainer(tiny_spec):
+    """Reports read run directories: the machine and commit they print come from
+    `spot.machine`, a run's config from `spot.config`, never from the trainer."""
+    spec = load_spec(str(tiny_spec))
+    fake_result(expand(spec, spec.profile("smoke"))[0].run_dir, 5.0)
+    code = ("import sys\nfrom spot.report import build_report\nfrom spot.spec import load_spec\n"
+            f"build_report(load_spec({str(tiny_spec)!r}), 'smoke')\n"
+            "print(sorted(m for m in sys.modules if m.startswith('spot.train')))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=tiny_spec.parent, check=True,
+                          capture_output=True, text=True)
+    assert done.stdout.strip() == "[]"
+    assert (tiny_spec.parent / "reports" / "tiny" / "smoke" / "report.md").is_file()
