@@ -252,8 +252,10 @@ class RayExecutor:
             environment = {name: os.environ[name] for name in DATA_ENVIRONMENT
                            if name in os.environ}
             try:
+                # The workers' own output (each run's warnings) stays in Ray's logs: the grid
+                # prints each run's end, and a failure's reason and traceback are on record.
                 ray.init(address=address, num_cpus=None if address else os.cpu_count(),
-                         include_dashboard=False,
+                         include_dashboard=False, log_to_driver=False,
                          runtime_env={"env_vars": environment} if environment else None)
             except (ConnectionError, RuntimeError, ValueError) as error:
                 raise SpotError(f"--executor ray: cannot reach a Ray cluster at {address} "

@@ -53,18 +53,25 @@ def _holder(lock: Path) -> int | None:
     return None
 
 
-def _kill_mid_run(runs: Path, killed: list, stop: threading.Event) -> None:
-    """Kill the worker of the first run that has a checkpoint and no result yet."""
-    while not stop.is_set():
-        for checkpoint in runs.glob("*/checkpoint.pt"):
+def _kill_mid_run(runs: Path, killed: list, stop: threading.Event, times: int) -> None:
+    """Kill the worker of the first run that has a checkpoint and no result yet, and again
+    (``times`` in all) each time a worker of that run has written a newer checkpoint."""
+    target, last = None, None
+    while not stop.is_set() and len(killed) < times:
+        for checkpoint in [target / "checkpoint.pt"] if target else runs.glob("*/checkpoint.pt"):
             run = checkpoint.parent
-            if (run / "result.json").exists():
+            try:
+                written = checkpoint.stat().st_mtime_ns
+            except FileNotFoundError:
+                continue
+            if (run / "result.json").exists() or written == last:
                 continue
             pid = _holder((run / "train.lock").resolve())
             if pid is not None and pid != os.getpid():
                 os.kill(pid, signal.SIGKILL)
                 killed.append(run.name)
-                return
+                target, last = run, written
+                break
         time.sleep(0.02)
 
 
@@ -97,34 +104,37 @@ def test_a_grid_survives_a_killed_ray_worker_and_equals_the_process_executor(
     cells = expand(spec, spec.profile("smoke"))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
+        # One run's worker killed twice: Ray retries it once from its checkpoint, then, its
+        # retries used up, the run is recorded as failed and the grid goes on.
         killed, stop = [], threading.Event()
-        killer = threading.Thread(target=_kill_mid_run, args=(runs, killed, stop))
+        killer = threading.Thread(target=_kill_mid_run, args=(runs, killed, stop, 2))
         killer.start()
         stream = io.StringIO()
         try:
             counts = run_grid(cells, executor="ray", stream=stream, heartbeat_s=600,
-                              options={"cpus_per_run": 1, "retries": 2})
+                              options={"cpus_per_run": 1, "retries": 1})
         finally:
             stop.set()
             killer.join()
-        assert killed, "no worker was killed mid-run"
-        assert counts == {"done": 3, "running": 0, "failed": 0, "elsewhere": 0}, (
+        assert len(killed) == 2 and killed[0] == killed[1], killed
+        assert counts == {"done": 2, "running": 0, "failed": 1, "elsewhere": 0}, (
             stream.getvalue())
-        # The killed run was retried and resumed from its checkpoint; no other run trained
-        # twice.
+        assert "its Ray worker died 2 times while it trained" in stream.getvalue()
+        finished = {p: p.stat().st_mtime_ns for p in runs.glob("*/result.json")}
+        assert len(finished) == 2
+        # Run again: the failed run resumes from its last checkpoint; nothing finished is
+        # trained again.
+        counts = run_grid(cells, executor="ray", stream=io.StringIO())
+        assert counts == {"done": 3, "running": 0, "failed": 0, "elsewhere": 0}
+        assert {p: p.stat().st_mtime_ns for p in finished} == finished
         for run in runs.iterdir():
-            segments = json.loads((run / "segments.json").read_text())
-            starts = [s["from_step"] for s in segments]
-            if run.name in killed:
-                assert len(starts) == 2 and starts[0] == 0 and starts[1] > 0, starts
+            starts = [s["from_step"] for s in json.loads((run / "segments.json").read_text())]
+            if run.name == killed[0]:  # started, resumed by Ray, resumed by the second grid
+                assert len(starts) == 3 and starts[0] == 0 and starts[1] < starts[2], starts
             else:
                 assert starts == [0], (run.name, starts)
         # Same runs, same names, same numbers as the process executor's.
         assert _outcome(runs) == expected
-        # A second pass recomputes nothing.
-        finished = {p: p.stat().st_mtime_ns for p in runs.glob("*/result.json")}
-        assert run_grid(cells, executor="ray", stream=io.StringIO())["done"] == 3
-        assert {p: p.stat().st_mtime_ns for p in runs.glob("*/result.json")} == finished
     finally:
         ray.shutdown()
 
