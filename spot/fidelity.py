@@ -28,7 +28,8 @@ import pandas as pd
 
 from spot import conventional
 from spot.errors import SpotError
-from spot.runs import RunDir, run_hash
+from spot.report import save_figure
+from spot.runs import RunDir, atomic_write_text, run_hash
 from spot.sweep import run_dir_for, runs_root
 from spot.train import TrainConfig, Trainer, resolve_config
 
@@ -221,7 +222,7 @@ def check_to_dict(check: FidelityCheck) -> dict:
 
 
 def write_json(path: Path, value: dict) -> None:
-    path.write_text(json.dumps(value, indent=2, sort_keys=True, default=float) + "\n")
+    atomic_write_text(path, json.dumps(value, indent=2, sort_keys=True, default=float) + "\n")
 
 
 # -- the report ----------------------------------------------------------------------------
@@ -262,7 +263,7 @@ def curve_figure(curves: pd.DataFrame, behavior: float, path: Path) -> None:
         axis.tick_params(labelsize=7)
         axis.grid(alpha=0.3)
     axes[0].legend(fontsize=7, frameon=False)
-    figure.savefig(path, metadata={"Software": None})
+    save_figure(figure, path)  # atomic: a build killed meanwhile leaves the old file or none
     plt.close(figure)
 
 
@@ -424,7 +425,7 @@ def build_report(check: FidelityCheck, out: Path, horizon: int | None = None) ->
         lines += [f"Not trained (yet): {', '.join(untrained)}.", ""]
     lines += ["![curves](curves.png)", ""]
     report = out / "report.md"
-    report.write_text("\n".join(lines))
+    atomic_write_text(report, "\n".join(lines))
     write_json(out / "summary.json", {"check": check_to_dict(check), "horizon": horizon,
                                       "data": data_stats, "stats": stats,
                                       "sides": side_summary(frame),

@@ -880,3 +880,21 @@ def test_building_a_report_never_imports_the_trainer(tiny_spec):
                           capture_output=True, text=True)
     assert done.stdout.strip() == "[]"
     assert (tiny_spec.parent / "reports" / "tiny" / "smoke" / "report.md").is_file()
+
+
+def test_the_aggregates_figure_goes_once_the_report_no_longer_shows_it(tiny_spec):
+    from spot.report import build_report
+
+    spec = load_spec(str(tiny_spec))
+    cells = [c for c in expand(spec, spec.profile("smoke")) if not c.skipped]
+    for i, cell in enumerate(cells):
+        fake_result(cell.run_dir, 10.0 + i, members=[
+            {"member": 0, "seed": cell.seed, "diverged": False, "diverged_at": None,
+             "final_score": 10.0 + i, "last10_score": 10.0 + i}])
+    out = build_report(spec, "smoke")
+    assert "aggregates.png" in (out / "report.md").read_text()
+    assert (out / "aggregates.png").stat().st_size > 1000
+    (cells[0].run_dir / "result.json").unlink()  # a row with an unfinished run: no statistics
+    build_report(spec, "smoke")
+    assert "aggregates.png" not in (out / "report.md").read_text()
+    assert not (out / "aggregates.png").exists()

@@ -497,6 +497,8 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     }
     markdown = TEMPLATES.get_template("report.md.j2").render(**context)
     atomic_write_text(out / "report.md", markdown)
+    if not across["stats"]:
+        (out / "aggregates.png").unlink(missing_ok=True)
     from spot.report.pdf import write_pdf
 
     figures = [(out / name, context[caption]) for name, caption in
@@ -513,8 +515,7 @@ def _across_rows(spec: Spec, frame: pd.DataFrame, out: Path) -> dict:
     from spot.report import stats
 
     result = stats.aggregate(frame, [(m.key, m.label) for m in spec.methods], spec.datasets)
-    path = out / "aggregates.png"
-    path.unlink(missing_ok=True)
+    path = out / "aggregates.png"  # an earlier build's is removed once report.md no longer shows it
     if result.empty:
         return {"stats": None, "stats_left_out": result.left_out}
     seeds = f"{result.seeds} seed{'' if result.seeds == 1 else 's'}"
