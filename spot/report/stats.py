@@ -51,17 +51,22 @@ def score_profile(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
     return (scores[..., None] > taus).mean(axis=tuple(range(scores.ndim)))
 
 
-def pair_improvement(x: np.ndarray, y: np.ndarray, reps: int = REPS) -> tuple[float, float, float]:
-    """P(a run of X beats a run of Y on a row), with its 95% interval: rliable's stratified
-    bootstrap over each method's (runs x rows) matrix."""
+def improvements(pairs: dict[str, tuple[np.ndarray, np.ndarray]],
+                 reps: int = REPS) -> dict[str, tuple[float, float, float]]:
+    """For each pair (X, Y) of (runs x rows) score matrices: P(a run of X beats a run of Y on
+    a row), with its 95% interval from rliable's stratified bootstrap."""
     from rliable import library
 
     with _fixed_global_seed():
         points, intervals = library.get_interval_estimates(
-            {"pair": (x, y)}, probability_of_improvement, reps=reps,
+            pairs, probability_of_improvement, reps=reps,
             confidence_interval_size=CONFIDENCE)
-    low, high = np.ravel(intervals["pair"])
-    return float(points["pair"]), float(low), float(high)
+    return {key: (float(points[key]), *map(float, np.ravel(intervals[key]))) for key in pairs}
+
+
+def pair_improvement(x: np.ndarray, y: np.ndarray, reps: int = REPS) -> tuple[float, float, float]:
+    """`improvements` of one pair."""
+    return improvements({"pair": (x, y)}, reps)["pair"]
 
 
 @dataclass
@@ -149,14 +154,9 @@ def aggregate(frame: pd.DataFrame, methods: list[tuple[str, str]], datasets: lis
         # P(X > Y) + P(Y > X) = 1 (ties count a half): each pair is estimated once.
         pairs = {f"{x}\t{y}": (matrices[x], matrices[y])
                  for x, y in itertools.combinations(labels, 2)}
-        with _fixed_global_seed():
-            points, intervals = library.get_interval_estimates(
-                pairs, probability_of_improvement, reps=reps,
-                confidence_interval_size=CONFIDENCE)
         records = []
-        for key in pairs:
+        for key, (point, low, high) in improvements(pairs, reps).items():
             x, y = key.split("\t")
-            point, (low, high) = float(points[key]), map(float, np.ravel(intervals[key]))
             records += [{"x": x, "y": y, "point": point, "low": low, "high": high},
                         {"x": y, "y": x, "point": 1 - point, "low": 1 - high, "high": 1 - low}]
         result.improvement = pd.DataFrame(records)
