@@ -223,6 +223,20 @@ def _probe_runs_directory(path: str, token: str) -> str | None:
     return None
 
 
+def _train_where_shared(probe: str, token: str, config: dict, run_dir: str,
+                        threads: int | None) -> dict:
+    """A Ray task: `train_cell`, on a node that sees the driver's runs directory. A node that
+    joined the cluster after the executor checked every node, and cannot, trains nothing."""
+    why = _probe_runs_directory(probe, token)
+    if why is not None:
+        import socket
+
+        return {"status": "failed", "node_refused": True,
+                "reason": f"Ray node {socket.gethostname()} cannot use the runs directory: {why}; "
+                          "its checkpoints would be lost, so it trained nothing"}
+    return train_cell(config, run_dir, threads)
+
+
 class RayExecutor:
     """Each run as a Ray task asking for ``cpus_per_run`` CPUs and ``gpus_per_run`` GPUs (a
     fraction lets runs share a device; a run of packed seeds is one task), ``threads`` torch
@@ -232,9 +246,10 @@ class RayExecutor:
 
     Run directories are written by the workers and read by this process, so they must be on a
     path every node shares: checked on every node before the first run, and refused in one
-    line otherwise (its checkpoints would be lost). A run whose worker dies (killed, out of
-    memory, its node lost) is retried by Ray ``retries`` times, resuming from its last
-    checkpoint, and then recorded as failed."""
+    line otherwise (its checkpoints would be lost); each run checks again on the node it lands
+    on, so a node that joins later and cannot see the directory trains nothing. A run whose
+    worker dies (killed, out of memory, its node lost) is retried by Ray ``retries`` times,
+    resuming from its last checkpoint, and then recorded as failed."""
 
     def __init__(self, runs_root: Path, address: str | None = None, cpus_per_run: float = 1.0,
                  gpus_per_run: float = 0.0, retries: int = 2, threads: int | None = None):
@@ -266,7 +281,7 @@ class RayExecutor:
         except BaseException:
             self.close()
             raise
-        self._remote = ray.remote(train_cell).options(
+        self._remote = ray.remote(_train_where_shared).options(
             num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=retries,
             retry_exceptions=False)
         self._running: dict = {}  # object ref -> cell
@@ -288,16 +303,15 @@ class RayExecutor:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         root.mkdir(parents=True, exist_ok=True)
+        # Kept while the executor runs: each run's task checks it again on its own node.
         probe, token = root.resolve() / f".ray-probe-{uuid.uuid4().hex}", uuid.uuid4().hex
         probe.write_text(token)
-        try:
-            check = self._ray.remote(_probe_runs_directory)
-            nodes = [node for node in self._ray.nodes() if node["Alive"]]
-            answers = self._ray.get([check.options(
-                num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(
-                    node["NodeID"], soft=False)).remote(str(probe), token) for node in nodes])
-        finally:
-            probe.unlink(missing_ok=True)
+        self._probe, self._token = probe, token
+        check = self._ray.remote(_probe_runs_directory)
+        nodes = [node for node in self._ray.nodes() if node["Alive"]]
+        answers = self._ray.get([check.options(
+            num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(
+                node["NodeID"], soft=False)).remote(str(probe), token) for node in nodes])
         for node, answer in zip(nodes, answers, strict=True):
             if answer:
                 raise SpotError(
@@ -307,7 +321,8 @@ class RayExecutor:
                     "(SPOT_RUNS_DIR)")
 
     def submit(self, cell) -> None:
-        ref = self._remote.remote(cell.config, str(Path(cell.run_dir).resolve()), self.threads)
+        ref = self._remote.remote(str(self._probe), self._token, cell.config,
+                                  str(Path(cell.run_dir).resolve()), self.threads)
         self._running[ref] = cell
 
     def wait(self) -> list[tuple]:
@@ -324,6 +339,8 @@ class RayExecutor:
                 result = _lost(cell, f"its Ray worker died {tries} while it trained "
                                f"({type(error).__name__}); it resumes from its last checkpoint "
                                "when the grid is run again", str(error))
+            if result.pop("node_refused", False):
+                _lost(cell, result["reason"])
             ended.append((cell, result))
         return ended
 
@@ -333,6 +350,8 @@ class RayExecutor:
         self._running = {}
 
     def close(self) -> None:
+        if getattr(self, "_probe", None) is not None:
+            self._probe.unlink(missing_ok=True)
         if self._started and self._ray.is_initialized():
             self._ray.shutdown()
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from spot.errors import SpotError
-from spot.executors import _probe_runs_directory
+from spot.executors import _probe_runs_directory, _train_where_shared
 from spot.spec import load_spec
 from spot.sweep import expand, run_grid
 
@@ -102,6 +102,7 @@ def test_a_grid_survives_a_killed_ray_worker_and_equals_the_process_executor(
     runs = tmp_path / "ray"
     monkeypatch.setenv("SPOT_RUNS_DIR", str(runs))
     cells = expand(spec, spec.profile("smoke"))
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")  # a test reports nothing anywhere
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         # One run's worker killed twice: Ray retries it once from its checkpoint, then, its
@@ -135,6 +136,7 @@ def test_a_grid_survives_a_killed_ray_worker_and_equals_the_process_executor(
                 assert starts == [0], (run.name, starts)
         # Same runs, same names, same numbers as the process executor's.
         assert _outcome(runs) == expected
+        assert not list(runs.glob(".ray-probe-*"))  # each grid removed its probe file
     finally:
         ray.shutdown()
 
@@ -158,3 +160,11 @@ def test_ray_options_without_the_ray_executor_are_refused(tmp_path, options, mes
 
     with pytest.raises(SpotError, match=message):
         open_executor("process", tmp_path, 2, **options)
+
+
+def test_a_run_on_a_node_that_cannot_see_the_runs_directory_trains_nothing(tmp_path):
+    result = _train_where_shared(str(tmp_path / ".ray-probe"), "token", {}, str(tmp_path / "run"),
+                                 1)
+    assert result["status"] == "failed" and result["node_refused"]
+    assert "does not see the file the driver wrote there" in result["reason"]
+    assert not (tmp_path / "run").exists()
