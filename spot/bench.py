@@ -99,16 +99,20 @@ def _synchronize(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def time_steps(setup: StepSetup, steps: int, warmup: int = 50) -> float:
-    """Gradient steps per second of the whole K-member learner."""
+def time_steps(setup: StepSetup, steps: int, warmup: int = 50,
+               min_seconds: float = 0.0) -> float:
+    """Gradient steps per second of the whole K-member learner, over ``steps`` steps after the
+    warm-up, or more until ``min_seconds`` have passed (a steady reading of a slow learner
+    and a fast one alike)."""
     for iteration in range(warmup):
         setup.step(iteration)
     _synchronize(setup.device)
-    started = time.perf_counter()
-    for iteration in range(warmup, warmup + steps):
-        setup.step(iteration)
+    started, timed = time.perf_counter(), 0
+    while timed < steps or time.perf_counter() - started < min_seconds:
+        setup.step(warmup + timed)
+        timed += 1
     _synchronize(setup.device)
-    return steps / (time.perf_counter() - started)
+    return timed / (time.perf_counter() - started)
 
 
 def _context(device: str) -> dict:

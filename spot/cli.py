@@ -108,12 +108,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     spec = load_spec(args.name)
     cells = select(expand(spec, spec.profile(args.profile), args.members, args.device),
                    args.datasets, args.methods, args.seeds)
+    check_device(args.device)  # also --plan's: it measures the rates there
     if args.plan:
         from spot.plan import plan
 
         print(plan(cells, spec.name, args.profile, args.device))
         return 0
-    check_device(args.device)
     options = {"address": args.address, "cpus_per_run": args.cpus_per_run,
                "gpus_per_run": args.gpus_per_run, "retries": args.retries}
     counts = run_grid(cells, executor=args.executor, jobs=args.jobs, options=options)

@@ -58,26 +58,6 @@ def _prefit(config: dict):
     return agent.behavior if getattr(agent, "prefits_behavior", False) else None
 
 
-def _rate(setup) -> float:
-    """Steps per second of a benchmark step, timed for at least `BENCH_SECONDS` after a warm-up
-    (a slow learner gets fewer steps, a fast one more, each a steady reading)."""
-    import time
-
-    from spot import bench
-
-    for iteration in range(BENCH_WARMUP):
-        setup.step(iteration)
-    bench._synchronize(setup.device)
-    steps, started = 0, time.perf_counter()
-    while steps < 10 or time.perf_counter() - started < BENCH_SECONDS:
-        setup.step(BENCH_WARMUP + steps)
-        steps += 1
-        if steps % 10 == 0:
-            bench._synchronize(setup.device)
-    bench._synchronize(setup.device)
-    return steps / (time.perf_counter() - started)
-
-
 def _step_rate(group: Group, device: str, rates: dict) -> float:
     """Gradient steps per second of a group's learner, measured once per (method, env,
     members)."""
@@ -86,9 +66,9 @@ def _step_rate(group: Group, device: str, rates: dict) -> float:
     train = group.config["train"]
     key = ("step", group.method, group.env, train["members"])
     if key not in rates:
-        rates[key] = _rate(bench.make_step(train["algo"], group.env, train["members"], device,
-                                           dataset_size=BENCH_ROWS,
-                                           overrides=group.config["agent"]))
+        step = bench.make_step(train["algo"], group.env, train["members"], device,
+                               dataset_size=BENCH_ROWS, overrides=group.config["agent"])
+        rates[key] = bench.time_steps(step, 10, BENCH_WARMUP, min_seconds=BENCH_SECONDS)
     return rates[key]
 
 
@@ -100,8 +80,9 @@ def _fit_rate(env: str, behavior: tuple, members: int, device: str, rates: dict)
     key = ("fit", env, behavior, members)
     if key not in rates:
         config = dataclasses.asdict(BehaviorConfig(*behavior))
-        rates[key] = _rate(bench.make_step("vae", env, members, device, dataset_size=BENCH_ROWS,
-                                           overrides=config))
+        step = bench.make_step("vae", env, members, device, dataset_size=BENCH_ROWS,
+                               overrides=config)
+        rates[key] = bench.time_steps(step, 10, BENCH_WARMUP, min_seconds=BENCH_SECONDS)
     return rates[key]
 
 

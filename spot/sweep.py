@@ -319,18 +319,16 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
         with open_executor(executor, runs_root(), min(jobs, max(len(todo), 1)), threads,
                            **(options or {})) as engine:
             beat.start()
-            queue, running = list(todo), 0
+            queue = list(todo)
             try:
-                while queue or running:
-                    while queue and running < engine.slots:
+                while queue or counts["running"]:
+                    while queue and counts["running"] < engine.slots:
                         cell = queue.pop(0)
                         if ready(cell):  # each run is checked at its turn
                             engine.submit(cell)
-                            running += 1
-                            start(cell)
-                    if running:
+                            start(cell)  # counts it running
+                    if counts["running"]:
                         for cell, result in engine.wait():
-                            running -= 1
                             finish(cell, result)
             except BaseException:  # interrupted: the runs still training stop here
                 engine.cancel()
