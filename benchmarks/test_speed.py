@@ -40,7 +40,7 @@ def test_train_step(benchmark, algo, members):
 
 @pytest.mark.parametrize("algo", ["spot", "td3_bc", "bcq", "emaq", "plas", "bear", "cql", "bc"])
 def test_inference(benchmark, algo):
-    select_action = bench._trained_policy(algo, "halfcheetah", torch.device("cpu"))
+    select_action = bench.acting_policy(algo, "halfcheetah", torch.device("cpu"))
     state = np.zeros(17, dtype=np.float32)
     benchmark.extra_info |= {"algo": algo, "batch": 1}
     benchmark.pedantic(select_action, args=(state,), rounds=20 * ROUNDS, warmup_rounds=100)

@@ -136,12 +136,13 @@ def train_step(algo: str, env: str = "halfcheetah", members: int = 1, steps: int
             "it_per_s": round(rate, 2)} | _context(device)
 
 
-def _trained_policy(algo: str, env: str, device: torch.device):
-    """The deterministic acting path of a fresh ``algo`` agent (weights do not change timing)."""
+def acting_policy(algo: str, env: str, device: torch.device, overrides: dict | None = None):
+    """The deterministic acting path of a fresh ``algo`` agent, numpy state in and numpy action
+    out as an environment loop calls it (weights do not change its timing)."""
     info = env_info(env)
     agent_cls = algorithm(algo)
-    agent = agent_cls(agent_cls.Config(), info.obs_dim, info.act_dim, info.max_action, 1,
-                      device)
+    config = config_from_dict(agent_cls.Config, overrides or {}, f"{algo} config")
+    agent = agent_cls(config, info.obs_dim, info.act_dim, info.max_action, 1, device)
 
     def select_action(observation: np.ndarray) -> np.ndarray:
         obs = torch.as_tensor(observation, dtype=torch.float32, device=device).view(1, 1, -1)
@@ -154,7 +155,7 @@ def inference(algo: str, env: str = "halfcheetah", calls: int = 2000, warmup: in
               device: str = "cpu", seed: int = 0) -> dict:
     """Per-action latency at batch 1, and the wall time of one 1000-step trajectory."""
     device_ = torch.device(device)
-    select_action = _trained_policy(algo, env, device_)
+    select_action = acting_policy(algo, env, device_)
     state = np.random.default_rng(seed).standard_normal(env_info(env).obs_dim).astype(
         np.float32)
     for _ in range(warmup):

@@ -99,13 +99,48 @@ def _seeds(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"seeds are integers, got {text!r}") from None
 
 
+# What only a grid of training runs has; a measurement spec refuses these options.
+GRID_OPTIONS = {"plan": False, "members": None, "datasets": None, "seeds": None, "jobs": 1,
+                "executor": "local", "address": None, "cpus_per_run": None,
+                "gpus_per_run": None, "retries": None}
+
+
+def _reproduce_measurement(spec, args: argparse.Namespace) -> int:
+    """`spot reproduce` of a measurement spec (Figure 3, Table 9): measure what this machine
+    has not measured yet, then the report."""
+    from spot.measure import measure
+    from spot.report.measurements import build_measurement_report
+    from spot.spec import load_spec
+    from spot.train import check_device
+
+    given = next((name for name, default in GRID_OPTIONS.items()
+                  if getattr(args, name, default) != default), None)
+    if given:
+        raise SpotError(f"--{given.replace('_', '-')} is for grids of training runs; "
+                        f"{spec.name} is a measurement ({spec.kind}; it takes --profile, "
+                        "--device and --methods)")
+    check_device(args.device)
+    if args.methods:
+        unknown = [k for k in args.methods if k not in {m.key for m in spec.methods}]
+        if unknown:
+            raise SpotError(f"--methods: {unknown[0]!r} is not a method of {spec.name}; it "
+                            f"has: {', '.join(m.key for m in spec.methods)}")
+        spec.methods = [m for m in spec.methods if m.key in args.methods]
+    measure(spec, args.profile, args.device, show=lambda line: print(line, file=sys.stderr))
+    spec = load_spec(args.name)  # the report covers every method
+    print(f"report: {build_measurement_report(spec, args.profile, args.device) / 'report.md'}")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from spot.report import build_report
-    from spot.spec import load_spec
+    from spot.spec import Spec, load_spec
     from spot.sweep import expand, run_grid, select
     from spot.train import check_device
 
     spec = load_spec(args.name)
+    if not isinstance(spec, Spec):
+        return _reproduce_measurement(spec, args)
     cells = select(expand(spec, spec.profile(args.profile), args.members, args.device),
                    args.datasets, args.methods, args.seeds)
     check_device(args.device)  # also --plan's: it measures the rates there
@@ -131,10 +166,18 @@ def cmd_report(args: argparse.Namespace) -> int:
     import contextlib
 
     from spot.report import build_report
-    from spot.spec import load_spec
+    from spot.spec import Spec, load_spec
     from spot.sweep import expand, restore_metrics, runs_root
 
     spec = load_spec(args.name)
+    if not isinstance(spec, Spec):
+        from spot.report.measurements import build_measurement_report
+
+        if args.members is not None:
+            raise SpotError(f"--members is for grids of training runs; {spec.name} is a "
+                            f"measurement ({spec.kind})")
+        print(build_measurement_report(spec, args.profile, args.device) / "report.md")
+        return 0
     cells = expand(spec, spec.profile(args.profile), args.members)
     if not any(cell.run_dir is not None and cell.run_dir.is_dir() for cell in cells):
         # Rather than overwrite a report with an empty one (run from another directory, or
@@ -452,6 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--profile", default="quick", choices=("smoke", "quick", "paper"))
     report.add_argument("--members", type=int, metavar="K",
                         help="the seeds-per-run the grid was trained with, if not the profile's")
+    report.add_argument("--device", default="cpu",
+                        help="a measurement spec's device (its measurements are per device)")
     report.set_defaults(func=cmd_report)
     fidelity = commands.add_parser(
         "check-fidelity", help="the suite's TD3+BC against a conventional implementation")

@@ -29,7 +29,7 @@ def check_regression(name: str = "regression", profile: str = "smoke", executor:
     from spot.report import collect
 
     spec = load_spec(name)
-    settings = spec.regression
+    settings = getattr(spec, "regression", {})  # a measurement spec has none
     if "expected_file" not in settings or "tolerance" not in settings:
         raise SpotError(f"{spec.path}: 'regression' needs tolerance and expected_file")
     expected_path = REPRODUCTIONS / settings["expected_file"]

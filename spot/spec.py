@@ -156,8 +156,10 @@ def spec_path(name: str) -> Path:
     return candidate
 
 
-def load_spec(name: str) -> Spec:
-    """Read and validate a spec; one line naming the key at fault on a bad one."""
+def load_spec(name: str):
+    """Read and validate a spec; one line naming the key at fault on a bad one. A spec with a
+    ``kind`` is a measurement (`spot.measure.MeasurementSpec`), any other a grid of training
+    runs (`Spec`)."""
     path = spec_path(name)
     try:
         raw = yaml.safe_load(path.read_text())
@@ -166,6 +168,10 @@ def load_spec(name: str) -> Spec:
         raise SpotError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
     if not isinstance(raw, dict):
         raise SpotError(f"{path}: a spec is a mapping of keys")
+    if "kind" in raw:
+        from spot.measure import parse_measurement_spec
+
+        return parse_measurement_spec(raw, path)
     _check(raw, SPEC_KEYS, str(path))
     for key in ("name", "title", "methods", "datasets", "profiles"):
         if key not in raw:

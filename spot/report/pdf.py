@@ -66,15 +66,31 @@ def _across_rows(context: dict, styles, small) -> list:
     return story
 
 
-def write_pdf(path: Path, context: dict, table: pd.DataFrame,
-              figures: list[tuple[Path, str]], late: pd.DataFrame | None = None) -> None:
-    styles = getSampleStyleSheet()
-    small = styles["BodyText"].clone("small", fontSize=7, leading=8.5)
+def _story_start(title: str, description: str, provenance: list[tuple[str, str]],
+                 styles, small) -> list:
+    """The title, the description and the provenance table every report opens with."""
+    return [Paragraph(_inline(title), styles["Title"]),
+            Paragraph(_inline(description), styles["BodyText"]), Spacer(1, 6),
+            Table([[Paragraph(_inline(k), small), Paragraph(_inline(v), small)]
+                   for k, v in provenance], colWidths=[3 * cm, 22 * cm]),
+            Spacer(1, 6)]
+
+
+def _build(path: Path, title: str, story: list) -> None:
     buffer = io.BytesIO()  # written atomically once whole (spot.runs)
     document = SimpleDocTemplate(buffer, pagesize=landscape(A4), leftMargin=1.2 * cm,
                                  rightMargin=1.2 * cm, topMargin=1.2 * cm, bottomMargin=1.2 * cm,
-                                 title=context["title"], author="spot report", creator="spot",
+                                 title=title, author="spot report", creator="spot",
                                  producer="spot", invariant=1)
+    document.build(story)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def write_pdf(path: Path, context: dict, table: pd.DataFrame,
+              figures: list[tuple[Path, str]], late: pd.DataFrame | None = None) -> None:
+    """The PDF of a training spec's report (report.md.j2's sections)."""
+    styles = getSampleStyleSheet()
+    small = styles["BodyText"].clone("small", fontSize=7, leading=8.5)
     profile = context["profile"]
     provenance = [
         ("profile", f"{profile.name}: {profile.description}"),
@@ -87,13 +103,9 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
         ("machine", context["machines"]), ("commit", context["commits"]),
         ("runs finished", context["finished"]),
     ]
-    story = [Paragraph(_inline(context["title"]), styles["Title"]),
-             Paragraph(_inline(context["description"]), styles["BodyText"]), Spacer(1, 6),
-             Table([[Paragraph(_inline(k), small), Paragraph(_inline(v), small)]
-                    for k, v in provenance], colWidths=[3 * cm, 22 * cm]),
-             Spacer(1, 6),
-             Paragraph(_inline(context["cell_note"] + " " + context["data_note"]), small),
-             Spacer(1, 6)]
+    story = _story_start(context["title"], context["description"], provenance, styles, small)
+    story += [Paragraph(_inline(context["cell_note"] + " " + context["data_note"]), small),
+              Spacer(1, 6)]
     story += [_grid(table, small), Spacer(1, 8)]
     if late is not None and len(late):
         story += [Paragraph(_inline(context["late_note"]), small), Spacer(1, 4),
@@ -112,5 +124,21 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
         f"Built by `{context['command']}` from the run directories"
         + (f" and `reproductions/{context['paper_file']}`" if context["paper_file"] else "")
         + "."), small)]
-    document.build(story)
-    atomic_write_bytes(path, buffer.getvalue())
+    _build(path, context["title"], story)
+
+
+def write_blocks_pdf(path: Path, title: str, description: str,
+                     provenance: list[tuple[str, str]], blocks: list) -> None:
+    """A report made of blocks in order: a paragraph (str), a table (DataFrame), a figure
+    ((path, caption))."""
+    styles = getSampleStyleSheet()
+    small = styles["BodyText"].clone("small", fontSize=7, leading=8.5)
+    story = _story_start(title, description, provenance, styles, small)
+    for block in blocks:
+        if isinstance(block, pd.DataFrame):
+            story += [_grid(block, small), Spacer(1, 8)]
+        elif isinstance(block, tuple):
+            story += _figure(*block, small)
+        else:
+            story += [Paragraph(_inline(block), small), Spacer(1, 4)]
+    _build(path, title, story)
