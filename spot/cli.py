@@ -152,6 +152,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     options = {"address": args.address, "cpus_per_run": args.cpus_per_run,
                "gpus_per_run": args.gpus_per_run, "retries": args.retries}
     counts = run_grid(cells, executor=args.executor, jobs=args.jobs, options=options)
+    if spec.support:  # the measured constraint strength of each run finished here
+        from spot.support import measure_runs, settings_for
+
+        measure_runs(cells, settings_for(spec.support, spec.profile(args.profile)),
+                     args.device, show=lambda line: print(line, file=sys.stderr))
     out = build_report(spec, args.profile, members=args.members)
     print(f"report: {out / 'report.md'}")
     if away := counts["elsewhere"]:

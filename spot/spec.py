@@ -20,7 +20,7 @@ from spot.paths import REPRODUCTIONS
 
 SPEC_KEYS = {"name": str, "title": str, "description": str, "methods": list, "datasets": list,
              "hyperparameters": dict, "paper": dict, "profiles": dict, "figure": str,
-             "regression": dict}
+             "regression": dict, "support": dict}
 # A method's ``paper`` is the column prefix of a wide paper file (``spot`` for ``spot_mean`` and
 # ``spot_std``), or, for a long one (``dataset, score_mean, score_std`` and key columns), the
 # values of its key columns: ``{method: BCQ, knob: phi, value: 0.05}``.
@@ -28,7 +28,7 @@ METHOD_KEYS = {"key": str, "algo": str, "label": str, "config": dict, "per_datas
                "paper": (str, dict)}
 PROFILE_KEYS = {"description": str, "data": str, "size": int, "steps": int, "seeds": list,
                 "eval_every": int, "eval_episodes": int, "log_every": int, "agent": dict,
-                "members": int, "families": dict}
+                "members": int, "families": dict, "datasets": list}
 # What a profile may set for one environment family's rows alone (AntMaze's evaluation).
 FAMILY_KEYS = {"steps": int, "eval_every": int, "eval_episodes": int, "log_every": int,
                "agent": dict}
@@ -36,7 +36,10 @@ FAMILIES = ("halfcheetah", "hopper", "walker2d", "antmaze")
 PAPER_KEYS = {"file": str, "suffix": str, "seeds": int}
 REGRESSION_KEYS = {"tolerance": float, "expected_file": str}
 PROFILES = ("smoke", "quick", "paper")
-FIGURES = ("bars",)
+FIGURES = ("bars", "constraint")
+# The measured constraint strength (spot.support): dataset states a run's policy acts on, and
+# the importance samples of the evaluation density model's log-density.
+SUPPORT_KEYS = {"states": int, "samples": int}
 PLACEHOLDERS = ("env", "level")  # what a profile's ``data`` may name
 
 
@@ -64,6 +67,7 @@ class Profile:
     agent: dict = field(default_factory=dict)
     members: int = 1
     families: dict = field(default_factory=dict)  # family -> settings for its rows only
+    datasets: list[str] | None = None  # the spec's rows this profile runs (None: all)
 
     def for_row(self, row: str) -> Profile:
         """This profile as it applies to one dataset row (``hopper-medium``)."""
@@ -126,7 +130,15 @@ class Spec:
     paper: dict = field(default_factory=dict)
     figure: str | None = None
     regression: dict = field(default_factory=dict)
+    support: dict = field(default_factory=dict)
     path: Path | None = None
+
+    def for_profile(self, profile: Profile) -> Spec:
+        """The spec with the dataset rows ``profile`` runs (a quick profile may run fewer)."""
+        if profile.datasets is None:
+            return self
+        return dataclasses.replace(self, datasets=[d for d in self.datasets
+                                                   if d in profile.datasets])
 
     def profile(self, name: str) -> Profile:
         if name not in self.profiles:
@@ -215,6 +227,11 @@ def load_spec(name: str):
             if key not in profile:
                 raise SpotError(f"{where}: missing key '{key}'")
         _check_profile_values(profile, where)
+        chosen = profile.get("datasets")
+        if chosen is not None and (not chosen or any(d not in raw["datasets"] for d in chosen)):
+            odd = next((d for d in chosen if d not in raw["datasets"]), None)
+            raise SpotError(f"{where}: datasets " + (f"names {odd!r}, not a dataset of the spec"
+                                                     if odd else "is empty"))
         for family, values in profile.get("families", {}).items():
             if family not in FAMILIES:
                 raise SpotError(f"{where}: unknown family {family!r} in families; allowed: "
@@ -228,6 +245,8 @@ def load_spec(name: str):
     _check(raw.get("paper", {}), PAPER_KEYS, f"{path}: paper")
     _check_paper(raw.get("paper", {}), methods, f"{path}: paper")
     _check(raw.get("regression", {}), REGRESSION_KEYS, f"{path}: regression")
+    _check(raw.get("support", {}), SUPPORT_KEYS, f"{path}: support")
+    _check_at_least_one_of(raw.get("support", {}), ("states", "samples"), f"{path}: support")
     for dataset, values in raw.get("hyperparameters", {}).items():
         if dataset not in raw["datasets"]:
             raise SpotError(f"{path}: hyperparameters for {dataset!r}, not a dataset of the spec")
@@ -286,7 +305,12 @@ def _check_profile_values(profile: dict, where: str) -> None:
 
 
 def _check_at_least_one(values: dict, where: str) -> None:
-    for key in ("steps", "size", "eval_every", "eval_episodes", "log_every"):
+    _check_at_least_one_of(values, ("steps", "size", "eval_every", "eval_episodes",
+                                    "log_every"), where)
+
+
+def _check_at_least_one_of(values: dict, keys: tuple[str, ...], where: str) -> None:
+    for key in keys:
         if key in values and values[key] < 1:
             raise SpotError(f"{where}: key '{key}' must be at least 1, got {values[key]}")
 

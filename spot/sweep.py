@@ -107,7 +107,7 @@ def expand(spec: Spec, profile: Profile, members: int | None = None,
     groups = seed_groups(profile.seeds, profile.members if members is None else members,
                          f"{spec.name} profile {profile.name}")
     cells = []
-    for dataset in spec.datasets:
+    for dataset in spec.for_profile(profile).datasets:
         row = profile.for_row(dataset)  # the profile as it applies to this row
         source, skipped = dataset_source(dataset, row)
         for method in spec.methods:

@@ -42,6 +42,11 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
     from spot.data.zoo import read_manifest
 
     zoo_stats = read_manifest().get("datasets", {})
+    support = None
+    if spec.support:
+        from spot.support import read_support, settings_for
+
+        support = settings_for(spec.support, spec.profile(profile_name))
     rows = []
     for cell in expand(spec, spec.profile(profile_name), members):
         zoo_entry = _zoo_entry(cell.config, zoo_stats)
@@ -70,6 +75,10 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
                         "processor": _machines(result)}
                 if member["diverged"]:
                     row["reason"] = f"diverged at step {member['diverged_at']:,}"
+                elif support is not None and (
+                        measured := read_support(cell.run_dir, support)) is not None:
+                    row |= {"log_density": measured["members"][cell.member]["log_density"],
+                            "data_log_density": measured["data_log_density"]}
             elif (reason := run.failure()) is not None:
                 row["reason"] = reason
             else:
@@ -424,6 +433,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     """Write ``report.md``, the figure PNG and ``report.pdf`` for a spec and profile (its seeds
     packed ``members`` to a run, if not as the profile says)."""
     profile = spec.profile(profile_name)
+    spec = spec.for_profile(profile)  # the rows this profile runs
     members = profile.members if members is None else members
     frame = collect(spec, profile_name, members)
     # A profile whose data pattern has no {level} (smoke: random data for every row) trains
@@ -434,7 +444,12 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     out.mkdir(parents=True, exist_ok=True)
     table = score_table(spec, frame, summary, compare=own_data)
     late = late_table(spec, frame)
-    figure = bar_figure(spec, summary, out / "figure.png") if spec.figure == "bars" else None
+    from spot.report.constraint import knob_figure
+
+    figure = (bar_figure(spec, summary, out / "figure.png") if spec.figure == "bars" else
+              knob_figure(spec, summary, frame, out / "figure.png")
+              if spec.figure == "constraint" else None)
+    support = _support_context(spec, profile, frame, out)
     curves = curve_figure(spec, frame, out / "curves.png")
     across = _across_rows(spec, frame, out)
     distinct = _distinct_runs(frame)
@@ -483,13 +498,17 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "late_note": f"The same finished runs, each scored by the mean of "
                      f"{profile.late_span()}, mean ± std over seeds: less at the mercy of one "
                      f"evaluation than the table above.",
-        "figure_caption": f"{spec.title}: reproduction (bars, ± std over seeds)"
-                          + (" and paper (black ticks)" if spec.paper else "")
+        "figure_caption": (f"{spec.title}: reproduction (bars, ± std over seeds)"
+                           + (" and paper (black ticks)" if spec.paper else "")
+                           if spec.figure == "bars" else
+                           f"{spec.title}: each method's score (mean over seeds) against its "
+                           "own knob, a line per dataset; the paper's values dashed, a knob "
+                           "value whose runs diverged or failed a cross at 0")
                           + f", profile {profile.name}",
         "curves": curves,
         "curves_caption": "Evaluation score during training: mean over seeds (line), the "
                           "range of the seeds (band), the data's behaviour level (dashed)",
-        **across,
+        **across, **support,
         "problems": problems, "other_data": _other_data(frame),
         "paper_file": spec.paper.get("file"),
         "command": f"spot report {spec.name} --profile {profile.name}"
@@ -502,9 +521,35 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     from spot.report.pdf import write_pdf
 
     figures = [(out / name, context[caption]) for name, caption in
-               ((figure, "figure_caption"), (curves, "curves_caption")) if name]
+               ((figure, "figure_caption"), (support.get("support_figure"), "support_caption"),
+                (curves, "curves_caption")) if name]
     write_pdf(out / "report.pdf", context, table, figures, late)
     return out
+
+
+def _support_context(spec: Spec, profile, frame: pd.DataFrame, out: Path) -> dict:
+    """The measured constraint strength's table and figure (a spec with ``support``), as
+    template context; an earlier build's figure removed once there is none."""
+    from spot.report.constraint import SUPPORT_NOTE, support_figure, support_table
+    from spot.support import settings_for
+
+    path = out / "support.png"
+    if not spec.support:
+        path.unlink(missing_ok=True)
+        return {}
+    settings = settings_for(spec.support, profile)
+    figure = support_figure(spec, frame, path)
+    if figure is None:
+        path.unlink(missing_ok=True)
+    table = support_table(spec, frame)
+    return {"support_note": SUPPORT_NOTE.format(states=settings.states,
+                                                samples=settings.samples,
+                                                steps=settings.behavior.steps),
+            "support_table": table.to_markdown(), "support_frame": table,
+            "support_figure": figure,
+            "support_caption": "Score against the measured constraint strength: each method's "
+                               "knob values joined in order (mean over seeds), the data's "
+                               "own actions dashed; to the right is closer to the data"}
 
 
 def _across_rows(spec: Spec, frame: pd.DataFrame, out: Path) -> dict:

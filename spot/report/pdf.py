@@ -110,6 +110,10 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
     if late is not None and len(late):
         story += [Paragraph(_inline(context["late_note"]), small), Spacer(1, 4),
                   _grid(late, small), Spacer(1, 8)]
+    if context.get("support_note"):
+        story += [Paragraph("Measured constraint strength", styles["Heading3"]),
+                  Paragraph(_inline(context["support_note"]), small), Spacer(1, 4),
+                  _grid(context["support_frame"], small), Spacer(1, 8)]
     for figure, caption in figures:
         story += _figure(figure, caption, small)
     story += _across_rows(context, styles, small)

@@ -1,0 +1,87 @@
+# Table 8 of the SPOT paper (supplementary material) with Figures 1b and 9: each method at three
+# or four strengths of its own constraint on the medium and medium-replay locomotion datasets,
+# and, what the paper lacks, every run on one axis: its measured constraint strength
+# (spot/support.py).
+name: table8
+title: "Table 8 and Figure 9: constraint strength against optimality"
+description: >
+  BCQ at Phi 0.02, 0.05 and 0.1, BEAR at eps 0.02, 0.05 and 0.1, PLAS at latent bounds 1, 2
+  and 3 (Table 8, beside the paper's values), and, for Figure 9, TD3+BC at alpha 1.0, 2.5 and
+  4.0 (a larger alpha is a weaker constraint) and SPOT at lambda 0.05, 0.1, 0.2 and 0.5 (the
+  same lambda on every row, not the released per-dataset one). Every other setting is the
+  method's authors' (as in the baselines spec). Each run's policy is then scored on one
+  common axis, the mean log-density of its actions on dataset states under one evaluation
+  density model per dataset shared by every method, so that a reader sees which methods stay
+  closest to the data for the score they get. The paper left BEAR's failed runs out of its
+  figure; here a run that diverged or failed is shown as such.
+methods:
+  - {key: bcq_002, algo: bcq, label: "BCQ Phi 0.02", config: {phi: 0.02},
+     paper: {method: BCQ, knob: phi, value: 0.02}}
+  - {key: bcq_005, algo: bcq, label: "BCQ Phi 0.05", config: {phi: 0.05},
+     paper: {method: BCQ, knob: phi, value: 0.05}}
+  - {key: bcq_01, algo: bcq, label: "BCQ Phi 0.1", config: {phi: 0.1},
+     paper: {method: BCQ, knob: phi, value: 0.1}}
+  - {key: bear_002, algo: bear, label: "BEAR eps 0.02", config: {eps: 0.02},
+     paper: {method: BEAR, knob: epsilon, value: 0.02}}
+  - {key: bear_005, algo: bear, label: "BEAR eps 0.05", config: {eps: 0.05},
+     paper: {method: BEAR, knob: epsilon, value: 0.05}}
+  - {key: bear_01, algo: bear, label: "BEAR eps 0.1", config: {eps: 0.1},
+     paper: {method: BEAR, knob: epsilon, value: 0.1}}
+  - {key: plas_1, algo: plas, label: "PLAS latent 1.0", config: {max_latent_action: 1.0},
+     paper: {method: PLAS, knob: sigma, value: 1.0}}
+  - {key: plas_2, algo: plas, label: "PLAS latent 2.0", config: {max_latent_action: 2.0},
+     paper: {method: PLAS, knob: sigma, value: 2.0}}
+  - {key: plas_3, algo: plas, label: "PLAS latent 3.0", config: {max_latent_action: 3.0},
+     paper: {method: PLAS, knob: sigma, value: 3.0}}
+  - {key: td3_bc_10, algo: td3_bc, label: "TD3+BC alpha 1.0", config: {alpha: 1.0}}
+  - {key: td3_bc_25, algo: td3_bc, label: "TD3+BC alpha 2.5", config: {alpha: 2.5}}
+  - {key: td3_bc_40, algo: td3_bc, label: "TD3+BC alpha 4.0", config: {alpha: 4.0}}
+  - {key: spot_005, algo: spot, label: "SPOT lambda 0.05", config: {lam: 0.05}}
+  - {key: spot_01, algo: spot, label: "SPOT lambda 0.1", config: {lam: 0.1}}
+  - {key: spot_02, algo: spot, label: "SPOT lambda 0.2", config: {lam: 0.2}}
+  - {key: spot_05, algo: spot, label: "SPOT lambda 0.5", config: {lam: 0.5}}
+datasets:
+  - halfcheetah-medium
+  - hopper-medium
+  - walker2d-medium
+  - halfcheetah-medium-replay
+  - hopper-medium-replay
+  - walker2d-medium-replay
+paper:
+  file: paper/table8_constraint_strength.csv
+  suffix: "-v2"
+  seeds: 3
+figure: constraint
+support: {states: 10000, samples: 100}
+profiles:
+  smoke:
+    description: every method on one row's tiny random-policy zoo data; checks the pipeline, not scores
+    datasets: [hopper-medium]
+    data: "zoo/{env}-random"
+    size: 2000
+    steps: 200
+    seeds: [0]
+    eval_every: 100
+    eval_episodes: 2
+    agent: {behavior_steps: 100, behavior_hidden: [64, 64], batch_size: 64, warmup_steps: 100}
+  quick:
+    description: >
+      two rows (hopper-medium and halfcheetah-medium-replay, the baselines spec's), one seed,
+      50k gradient steps, every behaviour model and the evaluation density model fitted 20k
+      steps, BEAR's MMD-only warm-up 10k steps: about 14 core-hours, 7 hours on this machine's two cores.
+      The runs at each method's default knob are the baselines spec's quick runs (the same
+      run directories)
+    datasets: [hopper-medium, halfcheetah-medium-replay]
+    data: "zoo/{env}-{level}"
+    steps: 50000
+    seeds: [0]
+    eval_every: 5000
+    eval_episodes: 10
+    agent: {behavior_steps: 20000, warmup_steps: 10000, bc_steps: 10000}
+  paper:
+    description: D4RL v2 files, 1M gradient steps, the paper's 3 seeds, each method's own behaviour-model schedule
+    data: "{env}-{level}-v2"
+    steps: 1000000
+    seeds: [0, 1, 2]
+    eval_every: 5000
+    eval_episodes: 10
