@@ -22,8 +22,8 @@ methods:
   - {key: spot, algo: spot, label: SPOT}
 profiles:
   smoke:
-    description: 2 trajectories per method; checks the pipeline, not the times
-    trajectories: 2
+    description: 1 trajectory per method; checks the pipeline, not the times
+    trajectories: 1
     warmup: 5
   quick:
     description: the paper's 100 trajectories per method, every core's threads

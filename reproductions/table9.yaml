@@ -24,16 +24,16 @@ paper:
   file: paper/table9_train_time.csv
 profiles:
   smoke:
-    description: 20 steps per method, fp32 only; checks the pipeline, not the times
-    steps: 20
-    warmup: 2
-    behavior_steps: 10
+    description: 5 steps per method, fp32 only; checks the pipeline, not the times
+    steps: 5
+    warmup: 1
+    behavior_steps: 5
     precisions: [fp32]
   quick:
     description: >
-      3,000 gradient steps per method and 1,000 steps of each behaviour-model fit, every
+      2,000 gradient steps per method and 1,000 steps of each behaviour-model fit, every
       core's threads; bf16 beside fp32 where the hardware has bfloat16 units
-    steps: 3000
+    steps: 2000
     warmup: 50
     behavior_steps: 1000
   paper:

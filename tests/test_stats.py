@@ -87,6 +87,23 @@ def test_one_seed_allows_no_comparison():
     assert "cannot say whether any two methods differ" in stats.conclusion(result)
 
 
+def test_one_run_per_row_gives_rliable_s_own_degenerate_interval_without_resampling():
+    from rliable import library, metrics
+
+    rng = np.random.default_rng(3)
+    scores = {"M1": rng.normal(50, 10, (1, 4)), "M2": rng.normal(40, 10, (1, 4))}
+    pairs = {"M1\tM2": (scores["M1"], scores["M2"])}
+    taus = np.linspace(0, 100, 11)
+    for entries, function in ((scores, lambda s: np.array([metrics.aggregate_iqm(s)])),
+                              (scores, lambda s: stats.score_profile(s, taus)),
+                              (pairs, stats.probability_of_improvement)):
+        ours = stats.interval_estimates(entries, function, reps=50)
+        theirs = library.get_interval_estimates(entries, function, reps=50)
+        for key in entries:
+            np.testing.assert_allclose(np.ravel(ours[0][key]), np.ravel(theirs[0][key]))
+            np.testing.assert_allclose(np.ravel(ours[1][key]), np.ravel(theirs[1][key]))
+
+
 def test_no_complete_row_gives_no_statistics():
     frame = _frame({("a", "m1"): [None, 1.0], ("a", "m2"): [2.0, 3.0]})
     result = stats.aggregate(frame, [("m1", "M1"), ("m2", "M2")], ["a"])

@@ -51,17 +51,32 @@ def score_profile(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
     return (scores[..., None] > taus).mean(axis=tuple(range(scores.ndim)))
 
 
+def interval_estimates(scores: dict, function, reps: int = REPS) -> tuple[dict, dict]:
+    """rliable's ``library.get_interval_estimates`` (the point and its 95% stratified-bootstrap
+    interval per entry), with the global seed fixed. With one run per row every resample of
+    the stratified bootstrap is the data itself, so the interval is the point: it is given as
+    such without the thousands of resamples (a test shows the two agree)."""
+    from rliable import library
+
+    matrices = [m for entry in scores.values()
+                for m in (entry if isinstance(entry, tuple) else (entry,))]
+    if all(m.shape[0] == 1 for m in matrices):
+        points = {key: np.atleast_1d(np.asarray(function(*entry) if isinstance(entry, tuple)
+                                                else function(entry), dtype=float))
+                  for key, entry in scores.items()}
+        return points, {key: np.stack([point, point]) for key, point in points.items()}
+    with _fixed_global_seed():
+        return library.get_interval_estimates(scores, function, reps=reps,
+                                              confidence_interval_size=CONFIDENCE)
+
+
 def improvements(pairs: dict[str, tuple[np.ndarray, np.ndarray]],
                  reps: int = REPS) -> dict[str, tuple[float, float, float]]:
     """For each pair (X, Y) of (runs x rows) score matrices: P(a run of X beats a run of Y on
     a row), with its 95% interval from rliable's stratified bootstrap."""
-    from rliable import library
-
-    with _fixed_global_seed():
-        points, intervals = library.get_interval_estimates(
-            pairs, probability_of_improvement, reps=reps,
-            confidence_interval_size=CONFIDENCE)
-    return {key: (float(points[key]), *map(float, np.ravel(intervals[key]))) for key in pairs}
+    points, intervals = interval_estimates(pairs, probability_of_improvement, reps)
+    return {key: (float(np.ravel(points[key])[0]), *map(float, np.ravel(intervals[key])))
+            for key in pairs}
 
 
 def pair_improvement(x: np.ndarray, y: np.ndarray, reps: int = REPS) -> tuple[float, float, float]:
@@ -132,7 +147,7 @@ def score_matrices(frame: pd.DataFrame, methods: list[tuple[str, str]],
 def aggregate(frame: pd.DataFrame, methods: list[tuple[str, str]], datasets: list[str],
               reps: int = REPS) -> Aggregates:
     """The report's statistics across rows (empty when no row has every run finished)."""
-    from rliable import library, metrics
+    from rliable import metrics
 
     matrices, rows, left_out = score_matrices(frame, methods, datasets)
     labels = [label for _, label in methods]
@@ -141,14 +156,12 @@ def aggregate(frame: pd.DataFrame, methods: list[tuple[str, str]], datasets: lis
         return result
     statistics = {"IQM": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
     records = []
-    with _fixed_global_seed():
-        for name, function in statistics.items():
-            points, intervals = library.get_interval_estimates(
-                matrices, lambda scores, f=function: np.array([f(scores)]), reps=reps,
-                confidence_interval_size=CONFIDENCE)
-            records += [{"method": label, "statistic": name, "point": float(points[label][0]),
-                         "low": float(intervals[label][0, 0]),
-                         "high": float(intervals[label][1, 0])} for label in labels]
+    for name, function in statistics.items():
+        points, intervals = interval_estimates(
+            matrices, lambda scores, f=function: np.array([f(scores)]), reps)
+        records += [{"method": label, "statistic": name, "point": float(points[label][0]),
+                     "low": float(intervals[label][0, 0]),
+                     "high": float(intervals[label][1, 0])} for label in labels]
     result.estimates = pd.DataFrame(records)
     if len(labels) > 1:
         # P(X > Y) + P(Y > X) = 1 (ties count a half): each pair is estimated once.
@@ -163,10 +176,8 @@ def aggregate(frame: pd.DataFrame, methods: list[tuple[str, str]], datasets: lis
     every = np.concatenate([m.ravel() for m in matrices.values()])
     top = max(10.0, float(np.ceil(every.max() / 10.0) * 10.0))
     result.taus = np.linspace(min(0.0, float(np.floor(every.min()))), top, 101)
-    with _fixed_global_seed():
-        profiles, intervals = library.get_interval_estimates(
-            matrices, lambda scores: score_profile(scores, result.taus),
-            reps=reps, confidence_interval_size=CONFIDENCE)
+    profiles, intervals = interval_estimates(
+        matrices, lambda scores: score_profile(scores, result.taus), reps)
     result.profiles = {label: (profiles[label], intervals[label][0], intervals[label][1])
                        for label in labels}
     return result
