@@ -245,7 +245,15 @@ class SPOT(CheckpointedAgent):
             q_term = q_term / q.abs().mean(dim=1).detach()
         return -q_term + lam * neg_log_density.mean(dim=1)
 
+    def _dropout(self, on: bool) -> None:
+        """The actor's dropout on for updates, off for acting, switched only when it changes:
+        a module's train() and eval() walk every submodule, which at batch 1 took half of an
+        action's time when acting switched twice per call."""
+        if self.actor.training != on:
+            self.actor.train(on)
+
     def update(self, batch: Batch, step: int) -> dict[str, Tensor]:
+        self._dropout(True)
         if self.config.reward_shift:
             batch = batch._replace(rewards=batch.rewards + self.config.reward_shift)
         if self.config.stochastic:
@@ -297,20 +305,16 @@ class SPOT(CheckpointedAgent):
     @torch.no_grad()
     def act(self, observations: Tensor) -> Tensor:
         """Deterministic action, dropout off."""
-        self.actor.eval()
-        action = self.actor.mode(observations) if self.config.stochastic else self.actor(
+        self._dropout(False)
+        return self.actor.mode(observations) if self.config.stochastic else self.actor(
             observations)
-        self.actor.train()
-        return action
 
     @torch.no_grad()
     def explore(self, observations: Tensor) -> Tensor:
         """Online: the actor's action plus N(0, (0.1 max_action)^2), clipped to the bounds."""
         if self.config.stochastic:
-            self.actor.eval()
-            action = self.actor.sample(observations)[0]
-            self.actor.train()
-            return action
+            self._dropout(False)
+            return self.actor.sample(observations)[0]
         noise = torch.randn(*observations.shape[:-1], self.act_dim, device=observations.device)
         return (self.act(observations) + self.config.exploration_noise * self.max_action
                 * noise).clamp(-self.max_action, self.max_action)
