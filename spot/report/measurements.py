@@ -224,13 +224,14 @@ def provenance(spec: MeasurementSpec, profile_name: str, device: str,
 
 
 def _load_line(loads: list[float], records: list[dict]) -> str:
-    """The load average the measurements began under, and a warning where other work ran: a
-    measurement's own process adds about one to the load once it has run a minute."""
+    """The load average the measurements began under, and a warning where other work ran: the
+    measurement itself keeps up to its thread count busy (the 1-minute average trails, so the
+    previous method's timing is in the next one's reading), and more than half a core above
+    that is someone else's."""
     if not loads:
         return "—"
     line = f"1-minute load average {min(loads):.2f} to {max(loads):.2f} when each began"
-    cores = max(r["cores"] or 1 for r in records)
-    if max(loads) > 1 + 0.25 * cores:
+    if any(r["load_before"] > r["threads"] + 0.5 for r in records):
         line += (" (**other work ran on the machine meanwhile: these times are not a quiet "
                  "machine's**)")
     return line
