@@ -41,10 +41,12 @@ profiles:
     agent: {behavior_steps: 100, behavior_hidden: [64, 64]}
   quick:
     description: >
-      three rows (hopper-medium, walker2d-medium, halfcheetah-medium-replay), 2 seeds, 50k
-      steps, the behaviour VAE fitted 20k steps, as Table 7's quick profile, whose SPOT runs
-      are this spec's L = 1 runs (the same run directories)
-    datasets: [hopper-medium, walker2d-medium, halfcheetah-medium-replay]
+      three rows where SPOT as released learns on the zoo (hopper-medium,
+      walker2d-medium-replay, halfcheetah-medium-replay; on walker2d-medium its released
+      lambda collapses, docs/results.md), 2 seeds, 50k steps, the behaviour VAE fitted 20k
+      steps, as Table 7's quick profile, whose SPOT runs are this spec's L = 1 runs (the same
+      run directories): about 8 core-hours for L = 5 and 10
+    datasets: [hopper-medium, walker2d-medium-replay, halfcheetah-medium-replay]
     data: "zoo/{env}-{level}"
     steps: 50000
     seeds: [0, 1]
