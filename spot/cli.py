@@ -107,10 +107,11 @@ GRID_OPTIONS = {"plan": False, "members": None, "datasets": None, "seeds": None,
 
 def _reproduce_measurement(spec, args: argparse.Namespace) -> int:
     """`spot reproduce` of a measurement spec (Figure 3, Table 9): measure what this machine
-    has not measured yet, then the report."""
+    has not measured yet, then the report (of every method)."""
+    import dataclasses
+
     from spot.measure import measure
     from spot.report.measurements import build_measurement_report
-    from spot.spec import load_spec
     from spot.train import check_device
 
     given = next((name for name, default in GRID_OPTIONS.items()
@@ -120,14 +121,13 @@ def _reproduce_measurement(spec, args: argparse.Namespace) -> int:
                         f"{spec.name} is a measurement ({spec.kind}; it takes --profile, "
                         "--device and --methods)")
     check_device(args.device)
-    if args.methods:
-        unknown = [k for k in args.methods if k not in {m.key for m in spec.methods}]
-        if unknown:
-            raise SpotError(f"--methods: {unknown[0]!r} is not a method of {spec.name}; it "
-                            f"has: {', '.join(m.key for m in spec.methods)}")
-        spec.methods = [m for m in spec.methods if m.key in args.methods]
-    measure(spec, args.profile, args.device, show=lambda line: print(line, file=sys.stderr))
-    spec = load_spec(args.name)  # the report covers every method
+    unknown = [k for k in args.methods or [] if k not in {m.key for m in spec.methods}]
+    if unknown:
+        raise SpotError(f"--methods: {unknown[0]!r} is not a method of {spec.name}; it has: "
+                        f"{', '.join(m.key for m in spec.methods)}")
+    chosen = dataclasses.replace(spec, methods=[m for m in spec.methods
+                                                if not args.methods or m.key in args.methods])
+    measure(chosen, args.profile, args.device, show=lambda line: print(line, file=sys.stderr))
     print(f"report: {build_measurement_report(spec, args.profile, args.device) / 'report.md'}")
     return 0
 
@@ -183,6 +183,9 @@ def cmd_report(args: argparse.Namespace) -> int:
                             f"measurement ({spec.kind})")
         print(build_measurement_report(spec, args.profile, args.device) / "report.md")
         return 0
+    if args.device != "cpu":
+        raise SpotError("--device is for measurement specs (figure3, table9): a grid's report "
+                        "is the same whichever device trained its runs")
     cells = expand(spec, spec.profile(args.profile), args.members)
     if not any(cell.run_dir is not None and cell.run_dir.is_dir() for cell in cells):
         # Rather than overwrite a report with an empty one (run from another directory, or

@@ -47,6 +47,7 @@ PAPER_COLUMNS = ("method", "train_time_1m_steps_minutes", "hardware")
 PROFILES = ("smoke", "quick", "paper")
 MEASURED_PRECISIONS = ("fp32", "bf16")
 ONE_MILLION = 1_000_000
+REFERENCE = "spot"  # reports give each time as a ratio to SPOT's, as the paper compares
 
 
 @dataclass
@@ -115,6 +116,9 @@ def parse_measurement_spec(raw: dict, path: Path) -> MeasurementSpec:
         raise SpotError(f"{path}: env: {error}") from None
     if not raw["methods"]:
         raise SpotError(f"{path}: methods is empty; a spec names at least one method")
+    if not any(isinstance(m, dict) and m.get("key") == REFERENCE for m in raw["methods"]):
+        raise SpotError(f"{path}: methods has no method keyed {REFERENCE!r}: a measurement "
+                        "is reported as ratios to SPOT's")
     methods: list[MeasuredMethod] = []
     for i, entry in enumerate(raw["methods"]):
         where = f"{path}: methods[{i}]"
@@ -233,7 +237,8 @@ def bf16_hardware(device: str) -> str | None:
     import torch
 
     if device.startswith("cuda"):
-        return torch.cuda.get_device_name() if torch.cuda.is_bf16_supported() else None
+        native = torch.cuda.is_bf16_supported(including_emulation=False)
+        return torch.cuda.get_device_name(device) if native else None
     try:
         flags = next((line.split(":", 1)[1].split() for line in
                       Path("/proc/cpuinfo").read_text().splitlines()
@@ -252,15 +257,22 @@ def _context(device: str) -> dict:
 
     return {"device": device, "threads": torch.get_num_threads(), "torch": torch.__version__,
             "processor": processor(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "cuda": torch.cuda.get_device_name() if device.startswith("cuda") else None,
+            "cuda": torch.cuda.get_device_name(device) if device.startswith("cuda") else None,
             "commit": LOADED_COMMIT, "cores": os.cpu_count(),
             "load_before": round(os.getloadavg()[0], 2),
             "measured_at": datetime.now(UTC).isoformat(timespec="seconds")}
 
 
+MACHINE_KEYS = ("processor", "cpu_capability", "cuda", "threads", "torch")
+
+
+def machine_of(record: dict) -> tuple:
+    """What makes two measurements comparable: the same CPU, GPU, threads and torch."""
+    return tuple(record.get(k) for k in MACHINE_KEYS)
+
+
 def _same_machine(recorded: dict, now: dict) -> bool:
-    return all(recorded.get(k) == now.get(k)
-               for k in ("processor", "cpu_capability", "cuda", "threads"))
+    return machine_of(recorded) == machine_of(now)
 
 
 def _time_inference(spec: MeasurementSpec, method: MeasuredMethod,
@@ -308,10 +320,8 @@ def _time_training(spec: MeasurementSpec, method: MeasuredMethod,
 
     setup = bench.make_step(method.algo, spec.env, 1, device, precision,
                             overrides=method.config)
-    started = time.perf_counter()
     rate = bench.time_steps(setup, profile.steps, profile.warmup)
     result = {"steps": profile.steps, "it_per_s": rate, "batch": setup.batch,
-              "seconds": time.perf_counter() - started,
               "minutes_1m": ONE_MILLION / rate / 60}
     config = config_from_dict(algorithm(method.algo).Config, method.config, "config")
     # a behaviour model fitted first (timed apart), one trained inside each step, or none

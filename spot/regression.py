@@ -20,7 +20,7 @@ from unittest import mock
 from spot.errors import SpotError
 from spot.paths import REPRODUCTIONS
 from spot.runs import atomic_write_text
-from spot.spec import load_spec
+from spot.spec import Spec, load_spec
 from spot.sweep import expand, run_grid
 
 
@@ -29,7 +29,10 @@ def check_regression(name: str = "regression", profile: str = "smoke", executor:
     from spot.report import collect
 
     spec = load_spec(name)
-    settings = getattr(spec, "regression", {})  # a measurement spec has none
+    if not isinstance(spec, Spec):
+        raise SpotError(f"{spec.name} is a measurement spec ({spec.kind}); check-regression "
+                        "takes a grid of training runs with a 'regression' block")
+    settings = spec.regression
     if "expected_file" not in settings or "tolerance" not in settings:
         raise SpotError(f"{spec.path}: 'regression' needs tolerance and expected_file")
     expected_path = REPRODUCTIONS / settings["expected_file"]

@@ -152,17 +152,18 @@ def read_support(run_dir: Path, settings: SupportSettings | None = None) -> dict
 
 
 def measure_runs(cells, settings: SupportSettings, device: str = "cpu", show=print) -> int:
-    """``support.json`` for each finished, not diverged run of ``cells`` that lacks one with
-    these settings; returns how many were measured."""
+    """``support.json`` for each finished run of ``cells`` that lacks one with these settings
+    (a run one of whose members diverged is measured for the others); returns how many were
+    measured. A run that cannot be measured (its data gone) is named and the rest go on."""
     measured = 0
     for run_dir in dict.fromkeys(c.run_dir for c in cells if c.run_dir is not None
                                  and not c.skipped and c.status == "finished"):
         if read_support(run_dir, settings) is not None:
             continue
-        result = json.loads((run_dir / "result.json").read_text())
-        if all(m.get("diverged") for m in result["members"]):
-            continue
         show(f"support: measuring {run_dir.name} ...")
-        if measure_run(run_dir, settings, device) is not None:
-            measured += 1
+        try:
+            if measure_run(run_dir, settings, device) is not None:
+                measured += 1
+        except SpotError as error:
+            show(f"support: {run_dir.name}: not measured ({error})")
     return measured

@@ -84,6 +84,21 @@ def test_train_time_measures_each_method_keeps_its_files_and_reports_ratios(work
     assert main(["reproduce", path, "--profile", "smoke", "--methods", "spot"]) == 0
     assert "measuring SPOT (fp32)" in capsys.readouterr().err
     assert json.loads(files[1].read_text())["processor"] == record["processor"]
+    assert "**warning**" not in (workdir / "reports/tinytime/smoke/report.md").read_text()
+    # a report of files from two machines (copied in, or a measurement cut short) says so
+    files[3].write_text(json.dumps(json.loads(files[3].read_text()) | {"torch": "2.0.0"}))
+    assert main(["report", path, "--profile", "smoke"]) == 0
+    assert "come from 2 machines or setups" in (
+        workdir / "reports/tinytime/smoke/report.md").read_text()
+
+
+def test_a_report_with_nothing_measured_is_refused_not_written_empty(workdir, capsys):
+    path = _spec(workdir, TRAIN_TIME, "tinytime")
+    assert main(["report", path, "--profile", "smoke"]) == 2
+    assert "no measurements of tinytime's smoke profile on cpu" in capsys.readouterr().err
+    assert not (workdir / "reports").exists()
+    assert main(["check-regression", "figure3"]) == 2
+    assert "figure3 is a measurement spec (inference)" in capsys.readouterr().err
 
 
 def test_a_killed_measurement_keeps_the_methods_measured_before_it(workdir, monkeypatch):
@@ -135,6 +150,7 @@ def test_inference_times_whole_trajectories_and_the_policy_within_them(workdir):
     (("trajectories: 2", "trajectories: 0"), "key 'trajectories' must be at least 1"),
     (("trajectories: 2", "steps: 2"), "unknown key 'steps'"),
     (("title:", "titel:"), "unknown key 'titel'"),
+    (("{key: spot, algo: spot", "{key: ours, algo: spot"), "no method keyed 'spot'"),
 ])
 def test_a_bad_measurement_spec_is_refused_in_one_line(workdir, capsys, change, message):
     path = _spec(workdir, INFERENCE.replace(*change), "tinyact")

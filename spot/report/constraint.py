@@ -41,11 +41,15 @@ def knob_groups(spec: Spec) -> list[tuple[str, str | None, list]]:
 
 
 def _seed_stats(values: pd.Series) -> str:
-    values = values.dropna()
-    if values.empty:
+    """Mean ± std over the seeds measured, and how many of the cell's seeds that is when some
+    were not (diverged, or not measured)."""
+    measured = values.dropna()
+    if measured.empty:
         return ""
-    return (f"{values.mean():.2f} ± {values.std(ddof=0):.2f}" if len(values) > 1
-            else f"{values.mean():.2f}")
+    text = (f"{measured.mean():.2f} ± {measured.std(ddof=0):.2f}" if len(measured) > 1
+            else f"{measured.mean():.2f}")
+    return text + (f" ({len(measured)}/{len(values)} seeds)" if len(measured) < len(values)
+                   else "")
 
 
 def support_table(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
@@ -58,10 +62,11 @@ def support_table(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
         table.loc[dataset, "data"] = f"{data.iloc[0]:.2f}" if len(data) else "—"
         for key, label in labels.items():
             cell = rows[rows["method"] == key]
-            text = _seed_stats(cell.get("log_density", pd.Series(dtype=float)))
+            text = _seed_stats(cell.get("log_density", pd.Series(np.nan, index=cell.index)))
             if not text:
                 statuses = sorted(set(cell["status"]))
-                text = ("not measured (no checkpoint here)" if statuses == ["finished"]
+                text = ("not measured with these settings (`spot reproduce` measures it where "
+                        "the run's checkpoint is)" if statuses == ["finished"]
                         else ", ".join(statuses))
             table.loc[dataset, label] = text
     table.index.name = "dataset"

@@ -13,8 +13,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from spot.errors import SpotError
 from spot.measure import (
+    REFERENCE,
     MeasurementSpec,
+    machine_of,
+    measurement_dir,
     measurement_path,
     paper_table,
     read_measurement,
@@ -22,7 +26,6 @@ from spot.measure import (
 from spot.report import TEMPLATES, save_figure
 from spot.runs import atomic_write_text
 
-REFERENCE = "spot"  # ratios are to SPOT's time, as the paper's comparisons are
 BEHAVIOR_NOTES = {"joint": "its VAE trains inside each step", None: "none"}
 
 
@@ -177,7 +180,8 @@ def train_time_figure(spec: MeasurementSpec, found: dict, path: Path) -> str | N
     figure, axis = plt.subplots(figsize=(7, 3.5))
     x = np.arange(len(labels))
     axis.bar(x - 0.2, ours, 0.4, label="reproduction (this machine)", color="#3182bd")
-    axis.bar(x + 0.2, theirs, 0.4, label="paper (TITAN V)", color="#bdbdbd")
+    hardware = _joined(h for _, h in paper.values())
+    axis.bar(x + 0.2, theirs, 0.4, label=f"paper ({hardware})", color="#bdbdbd")
     axis.axhline(1.0, color="black", linewidth=0.8)
     axis.set_xticks(x, labels)
     axis.set_ylabel(f"time of 1M steps / {REFERENCE.upper()}'s")
@@ -205,7 +209,13 @@ def provenance(spec: MeasurementSpec, profile_name: str, device: str,
                     f"warm-up steps) on synthetic data of {spec.env}'s shapes, 1M rows; "
                     f"{profile.behavior_steps:,} steps of each behaviour-model fit")
     loads = [r["load_before"] for r in records]
-    return [
+    machines = {machine_of(r) for r in records}
+    mixed = ([("**warning**", f"**these measurements come from {len(machines)} machines or "
+                              "setups (CPU, GPU, threads or torch differ): ratios across them "
+                              f"mean little; `spot reproduce {spec.name}` on one machine "
+                              "measures them all again there**")]
+             if len(machines) > 1 else [])
+    return mixed + [
         ("profile", f"{profile.name}: {profile.description}"),
         ("measured", protocol),
         ("environment", spec.env),
@@ -214,7 +224,8 @@ def provenance(spec: MeasurementSpec, profile_name: str, device: str,
         ("threads", _joined(r["threads"] for r in records)
          + f" (of {_joined(r['cores'] for r in records)} cores)"),
         ("machine", _joined(f"{r['processor']} ({r['cpu_capability']})" for r in records)),
-        ("bf16 hardware", _joined(r.get("bf16_hardware") or "none" for r in records)),
+        *([("bf16 hardware", _joined(r.get("bf16_hardware") or "none" for r in records))]
+          if spec.kind == "train_time" else []),
         ("torch", _joined(r["torch"] for r in records)),
         ("commit", _joined(r["commit"] for r in records)),
         ("measured at", f"{min(r['measured_at'] for r in records)} to "
@@ -261,6 +272,10 @@ def build_measurement_report(spec: MeasurementSpec, profile_name: str, device: s
     from spot.report.pdf import write_blocks_pdf
 
     found = collect(spec, profile_name, device)
+    if not found:  # rather than overwrite a report with an empty one
+        raise SpotError(f"no measurements of {spec.name}'s {profile_name} profile on {device} "
+                        f"in {measurement_dir(spec, profile_name, device)}; `spot reproduce "
+                        f"{spec.name} --profile {profile_name}` measures them")
     out = report_dir(spec, profile_name, device, out_root)
     out.mkdir(parents=True, exist_ok=True)
     if spec.kind == "inference":
