@@ -11,7 +11,8 @@ description: >
   at batch 100 for PLAS: timed apart), CQL(H) draws 10 actions a set. One learner, evaluation
   not counted, on synthetic data of HalfCheetah's shapes and a D4RL file's size; the minutes
   of 1M steps are extrapolated from the measured rate. The paper's minutes are on a TITAN V
-  GPU; on another machine compare the ratios to SPOT, not the minutes.
+  GPU; on another machine compare the ratios to SPOT, not the minutes. What bf16 does to a
+  score: `spot reproduce precision` (reports/precision/).
 env: halfcheetah
 methods:
   - {key: bcq, algo: bcq, label: BCQ, paper: BCQ}

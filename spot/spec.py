@@ -25,7 +25,9 @@ SPEC_KEYS = {"name": str, "title": str, "description": str, "methods": list, "da
 # ``spot_std``), or, for a long one (``dataset, score_mean, score_std`` and key columns), the
 # values of its key columns: ``{method: BCQ, knob: phi, value: 0.05}``.
 METHOD_KEYS = {"key": str, "algo": str, "label": str, "config": dict, "per_dataset": dict,
-               "paper": (str, dict)}
+               "paper": (str, dict), "train": dict}
+# The trainer settings a method may set for its runs alone (bf16 beside fp32).
+METHOD_TRAIN_KEYS = {"precision": str}
 PROFILE_KEYS = {"description": str, "data": str, "size": int, "steps": int, "seeds": list,
                 "eval_every": int, "eval_episodes": int, "log_every": int, "agent": dict,
                 "members": int, "families": dict, "datasets": list}
@@ -51,6 +53,7 @@ class Method:
     config: dict = field(default_factory=dict)
     per_dataset: dict = field(default_factory=dict)  # dataset row -> config for that row only
     paper: str | None = None
+    train: dict = field(default_factory=dict)  # trainer settings of its runs (METHOD_TRAIN_KEYS)
 
 
 @dataclass
@@ -197,6 +200,7 @@ def load_spec(name: str):
         if not isinstance(method, dict):
             raise SpotError(f"{where} must be a mapping")
         _check(method, METHOD_KEYS, where)
+        _check(method.get("train", {}), METHOD_TRAIN_KEYS, f"{where}: train")
         for key in ("key", "algo"):
             if key not in method:
                 raise SpotError(f"{where}: missing key '{key}'")

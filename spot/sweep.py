@@ -121,7 +121,7 @@ def expand(spec: Spec, profile: Profile, members: int | None = None,
                     steps=row.steps, seed=group[0], members=len(group), device=device,
                     eval_every=row.eval_interval,
                     eval_episodes=row.eval_episodes,
-                    log_every=min(row.log_every, row.eval_every, row.steps))
+                    log_every=min(row.log_every, row.eval_every, row.steps), **method.train)
                 # The row's own defaults (SPOT's lambda for hopper-medium), also when the
                 # profile substitutes other data for it.
                 config_cls = algorithm(method.algo).Config

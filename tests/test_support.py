@@ -141,3 +141,20 @@ def test_table8_and_figure7_share_the_runs_of_the_default_knob():
     assert dirs("table8", "bcq_005", rows) == dirs("baselines", "bcq", rows)
     assert dirs("table8", "td3_bc_25", rows) == dirs("baselines", "td3_bc", rows)
     assert dirs("figure7", "spot_l1", rows) == dirs("table7", "spot", rows)
+
+
+def test_a_method_s_trainer_settings_reach_its_runs_alone(grid):
+    from spot.sweep import expand
+
+    spec = load_spec("precision")
+    precision = {c.method.key: c.config["train"]["precision"]
+                 for c in expand(spec, spec.profile("quick"))}
+    assert precision == {"spot": "fp32", "spot_bf16": "bf16"}
+    grid.write_text(GRID.replace("config: {alpha: 1.0}}", "config: {alpha: 1.0}, "
+                                 "train: {device: cuda}}"))
+    with pytest.raises(SpotError, match=r"methods\[0\]: train: unknown key 'device'"):
+        load_spec(str(grid))
+    grid.write_text(GRID.replace("config: {alpha: 1.0}}", "config: {alpha: 1.0}, "
+                                 "train: {precision: fp8}}"))
+    with pytest.raises(SpotError, match="unknown precision 'fp8'"):
+        load_spec(str(grid))
