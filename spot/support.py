@@ -164,6 +164,8 @@ def measure_runs(cells, settings: SupportSettings, device: str = "cpu", show=pri
         try:
             if measure_run(run_dir, settings, device) is not None:
                 measured += 1
+            else:
+                show(f"support: {run_dir.name}: not measured (no checkpoint here)")
         except SpotError as error:
             show(f"support: {run_dir.name}: not measured ({error})")
     return measured

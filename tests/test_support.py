@@ -76,7 +76,9 @@ def test_support_is_measured_per_run_and_reported_beside_the_scores(grid, capsys
     (cells[0].run_dir / "support.json").unlink()
     (cells[0].run_dir / "checkpoint.pt").unlink()
     assert main(["reproduce", str(grid), "--profile", "smoke"]) == 0
-    assert "not measured with these settings" in (out / "report.md").read_text()
+    assert f"{cells[0].run_dir.name}: not measured (no checkpoint here)" in (
+        capsys.readouterr().err)
+    assert "| not measured" in (out / "report.md").read_text()
 
 
 def test_the_policy_of_the_data_scores_the_data_level(grid, monkeypatch):

@@ -22,7 +22,9 @@ SUPPORT_NOTE = (
     "its own seed, {steps:,} steps, "
     "the same model for every method; importance-weighted estimate with {samples} samples), "
     "mean ± std over seeds; the data column is the dataset's own actions on the same states. "
-    "Higher is closer to the data. Diverged runs are not measured.")
+    "Higher is closer to the data. Diverged runs are not measured; \"not measured\": a "
+    "finished run without a support.json of these settings (`spot reproduce` measures it where "
+    "the run's checkpoint is).")
 
 
 def knob_groups(spec: Spec) -> list[tuple[str, str | None, list]]:
@@ -65,9 +67,7 @@ def support_table(spec: Spec, frame: pd.DataFrame) -> pd.DataFrame:
             text = _seed_stats(cell.get("log_density", pd.Series(np.nan, index=cell.index)))
             if not text:
                 statuses = sorted(set(cell["status"]))
-                text = ("not measured with these settings (`spot reproduce` measures it where "
-                        "the run's checkpoint is)" if statuses == ["finished"]
-                        else ", ".join(statuses))
+                text = "not measured" if statuses == ["finished"] else ", ".join(statuses)
             table.loc[dataset, label] = text
     table.index.name = "dataset"
     return table
