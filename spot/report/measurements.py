@@ -254,7 +254,9 @@ NOTES = {
         "out, batch 1, as an environment loop calls it) and the simulator's step. The policy "
         "alone is the sum of the policy's calls within the same trajectories, on their own "
         "states. Mean ± std over the trajectories (population std). The weights are a fresh "
-        "agent's: they do not change the time of an action."),
+        "agent's: they do not change the time of an action. (HalfCheetah's episodes never end "
+        "early; in an environment whose episodes can, trajectories differ in length and the "
+        "per-action column is the one to compare.)"),
     "train_time": (
         "Steps/s: gradient steps of the trainer's own step function (a minibatch drawn on the "
         "device and the agent's update), one learner, evaluation not counted; 1M steps: "
