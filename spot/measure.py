@@ -44,7 +44,6 @@ PROFILE_KEYS = {
 REQUIRED = {"inference": ("trajectories",), "train_time": ("steps", "behavior_steps")}
 # Table 9's CSV: one row per method, the minutes of 1M steps and the hardware they ran on.
 PAPER_COLUMNS = ("method", "train_time_1m_steps_minutes", "hardware")
-PROFILES = ("smoke", "quick", "paper")
 MEASURED_PRECISIONS = ("fp32", "bf16")
 ONE_MILLION = 1_000_000
 REFERENCE = "spot"  # reports give each time as a ratio to SPOT's, as the paper compares
@@ -101,7 +100,7 @@ def parse_measurement_spec(raw: dict, path: Path) -> MeasurementSpec:
     from spot.agents import algorithm
     from spot.config import config_from_dict
     from spot.envs import env_info
-    from spot.spec import _check
+    from spot.spec import _check, profile_entries
 
     _check(raw, SPEC_KEYS, str(path))
     for key in ("name", "title", "kind", "env", "methods", "profiles"):
@@ -138,16 +137,8 @@ def parse_measurement_spec(raw: dict, path: Path) -> MeasurementSpec:
             raise SpotError(f"{where}: {error}") from None
         methods.append(method)
     profiles = {}
-    for name, values in raw["profiles"].items():
-        where = f"{path}: profiles.{name}"
-        if name not in PROFILES:
-            raise SpotError(f"{path}: unknown profile {name!r}; allowed: {', '.join(PROFILES)}")
-        if not isinstance(values, dict):
-            raise SpotError(f"{where} must be a mapping, got {values!r}")
-        _check(values, PROFILE_KEYS[kind], where)
-        for key in REQUIRED[kind]:
-            if key not in values:
-                raise SpotError(f"{where}: missing key '{key}'")
+    for name, values, where in profile_entries(raw["profiles"], PROFILE_KEYS[kind],
+                                               REQUIRED[kind], path):
         for key in ("trajectories", "steps", "behavior_steps", "threads"):
             if key in values and values[key] < 1:
                 raise SpotError(f"{where}: key '{key}' must be at least 1, got {values[key]}")

@@ -220,16 +220,8 @@ def load_spec(name: str):
         raise SpotError(f"{path}: unknown figure {raw['figure']!r}; allowed: "
                         f"{', '.join(FIGURES)}")
     profiles = {}
-    for name_, profile in raw["profiles"].items():
-        where = f"{path}: profiles.{name_}"
-        if name_ not in PROFILES:
-            raise SpotError(f"{path}: unknown profile {name_!r}; allowed: {', '.join(PROFILES)}")
-        if not isinstance(profile, dict):
-            raise SpotError(f"{where} must be a mapping, got {profile!r}")
-        _check(profile, PROFILE_KEYS, where)
-        for key in ("data", "steps", "seeds"):
-            if key not in profile:
-                raise SpotError(f"{where}: missing key '{key}'")
+    for name_, profile, where in profile_entries(raw["profiles"], PROFILE_KEYS,
+                                                 ("data", "steps", "seeds"), path):
         _check_profile_values(profile, where)
         chosen = profile.get("datasets")
         if chosen is not None and (not chosen or any(d not in raw["datasets"] for d in chosen)):
@@ -263,6 +255,22 @@ def load_spec(name: str):
     for profile in profiles.values():
         expand(spec, profile)  # resolving every config checks the methods' keys and values
     return spec
+
+
+def profile_entries(profiles: dict, allowed: dict, required: tuple[str, ...], path: Path):
+    """(name, settings, where) of each profile of a spec, its name one of PROFILES, its
+    settings a mapping of ``allowed`` keys with every ``required`` one."""
+    for name, values in profiles.items():
+        where = f"{path}: profiles.{name}"
+        if name not in PROFILES:
+            raise SpotError(f"{path}: unknown profile {name!r}; allowed: {', '.join(PROFILES)}")
+        if not isinstance(values, dict):
+            raise SpotError(f"{where} must be a mapping, got {values!r}")
+        _check(values, allowed, where)
+        for key in required:
+            if key not in values:
+                raise SpotError(f"{where}: missing key '{key}'")
+        yield name, values, where
 
 
 def _check_datasets(datasets: list, where: str) -> None:

@@ -82,11 +82,22 @@ def _plt():
     return plt
 
 
+def _finish(plt, figure, axes, path: Path, columns: int) -> str:
+    """The score axis, the first panel's legend below every panel, the PNG written."""
+    from spot.report import save_figure
+
+    axes[0][0].set_ylabel("normalised score")
+    handles, names = axes[0][0].get_legend_handles_labels()
+    figure.legend(handles, names, loc="outside lower center",
+                  ncol=min(columns, len(names)), fontsize=7)
+    save_figure(figure, path)
+    plt.close(figure)
+    return path.name
+
+
 def knob_figure(spec: Spec, summary: pd.DataFrame, frame: pd.DataFrame, path: Path) -> str:
     """One panel per algorithm: the score against its knob, a line per dataset; the paper's
     values dashed; a knob value with no score (diverged, failed) a cross on the floor."""
-    from spot.report import save_figure
-
     plt = _plt()
     groups = knob_groups(spec)
     figure, axes = plt.subplots(1, len(groups), figsize=(max(6.0, 3.2 * len(groups)), 3.2),
@@ -109,20 +120,12 @@ def knob_figure(spec: Spec, summary: pd.DataFrame, frame: pd.DataFrame, path: Pa
         axis.set_xlabel(knob or "variant", fontsize=8)
         if knob is None:
             axis.set_xticks(x, [m.label for m, _ in members], fontsize=7, rotation=30)
-    axes[0][0].set_ylabel("normalised score")
-    handles, names = axes[0][0].get_legend_handles_labels()
-    figure.legend(handles, names, loc="outside lower center", ncol=min(6, len(names)),
-                  fontsize=7)
-    save_figure(figure, path)
-    plt.close(figure)
-    return path.name
+    return _finish(plt, figure, axes, path, columns=6)
 
 
 def support_figure(spec: Spec, frame: pd.DataFrame, path: Path) -> str | None:
     """One panel per dataset: the score against the measured log-density, a marker per
     algorithm, its knob values joined in order; the data's level a dashed line."""
-    from spot.report import save_figure
-
     if "log_density" not in frame or frame["log_density"].notna().sum() == 0:
         return None
     plt = _plt()
@@ -149,10 +152,4 @@ def support_figure(spec: Spec, frame: pd.DataFrame, path: Path) -> str | None:
                          label="the data's actions")
         axis.set_title(dataset, fontsize=9)
         axis.set_xlabel("log-density of the policy's actions (nats)", fontsize=8)
-    axes[0][0].set_ylabel("normalised score")
-    handles, names = axes[0][0].get_legend_handles_labels()
-    figure.legend(handles, names, loc="outside lower center", ncol=min(4, len(names)),
-                  fontsize=7)
-    save_figure(figure, path)
-    plt.close(figure)
-    return path.name
+    return _finish(plt, figure, axes, path, columns=4)
