@@ -40,7 +40,10 @@ paper:
 figure: bars
 profiles:
   smoke:
-    description: every locomotion cell on tiny random-policy zoo data (no AntMaze data); checks the pipeline, not scores
+    description: >
+      every locomotion cell on tiny random-policy zoo data, every AntMaze cell on tiny zoo
+      AntMaze data (2,000 rows of the recipe, once the zoo ships its AntMaze controller);
+      checks the pipeline, not scores
     data: "zoo/{env}-random"
     size: 2000
     steps: 200
@@ -48,6 +51,8 @@ profiles:
     eval_every: 100
     eval_episodes: 2
     agent: {behavior_steps: 100}
+    families:
+      antmaze: {data: "zoo/{env}-{level}", eval_episodes: 1}
   quick:
     description: the zoo at full size, 2 seeds, 50k steps, behaviour models 20k steps
     data: "zoo/{env}-{level}"

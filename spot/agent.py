@@ -153,6 +153,12 @@ class SPOTConfig:
                          "reward_shift": -1.0}
         return defaults
 
+    @classmethod
+    def finetune_defaults_for(cls, dataset: str) -> dict:
+        """The authors' online fine-tuning settings beyond the offline run's: discount 0.995
+        on the large mazes (their fine-tuning configs; offline every dataset has 0.99)."""
+        return {"discount": 0.995} if dataset_row(dataset).startswith("antmaze-large") else {}
+
 
 def _init_head(module: nn.Module, bound: float | None) -> None:
     """U(-bound, bound) for the last layer's weight and bias (SPOT's AntMaze head init)."""

@@ -18,6 +18,7 @@ def _default_out(args: argparse.Namespace, digest: str) -> str:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from spot import zoo
     from spot.config import parse_override
     from spot.runs import run_hash
     from spot.train import TrainConfig, Trainer, resolve_config
@@ -34,6 +35,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     config = resolve_config(train, overrides)
     out = args.out or _default_out(args, run_hash(config))
     print(f"run directory: {out}", file=sys.stderr)
+    zoo.ensure(args.dataset, args.size, progress=not args.quiet)
     result = Trainer(config, out, progress=not args.quiet,
                      pretrain_only=args.pretrain_only).fit()
     if args.pretrain_only:
@@ -48,6 +50,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_finetune(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from spot import zoo
+    from spot.agent import SPOTConfig
     from spot.config import parse_override
     from spot.runs import RunDir, run_hash
     from spot.train import TrainConfig, Trainer, resolve_config
@@ -63,6 +67,8 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         "buffer_capacity": min(2_000_000, source_rows(offline) + args.steps)})
     overrides = offline["agent"] | {"lam_decay_steps": args.lam_decay_steps or args.steps,
                                     "lam_end": args.lam_end}
+    if train.algo == "spot":
+        overrides |= SPOTConfig.finetune_defaults_for(train.dataset)
     if args.discount is not None:
         overrides["discount"] = args.discount
     if train.algo != "spot":
@@ -72,6 +78,7 @@ def cmd_finetune(args: argparse.Namespace) -> int:
     config = resolve_config(train, overrides)
     out = args.out or str(Path(args.source) / f"finetune-{run_hash(config)[:8]}")
     print(f"run directory: {out}", file=sys.stderr)
+    zoo.ensure(train.dataset, train.dataset_size, progress=not args.quiet)
     result = Trainer(config, out, progress=not args.quiet).fit()
     print(json.dumps({key: result[key] for key in ("status", "algo", "dataset", "steps",
                                                    "normalized_score")} | {"run_dir": out},
@@ -81,11 +88,11 @@ def cmd_finetune(args: argparse.Namespace) -> int:
 
 def source_rows(offline_config: dict) -> int:
     """Transitions of the offline run's dataset (the fine-tuning buffer starts with them)."""
-    from spot import data
+    from spot import data, zoo
 
     train = offline_config["train"]
-    return len(data.load(train["dataset"], view=train["view"], size=train["dataset_size"],
-                         progress=False))
+    zoo.ensure(train["dataset"], train["dataset_size"], progress=False)
+    return len(data.load(train["dataset"], view=train["view"], size=train["dataset_size"]))
 
 
 def _names(text: str) -> list[str]:
@@ -217,8 +224,9 @@ def cmd_check_regression(args: argparse.Namespace) -> int:
 def cmd_datasets_info(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from spot import data
+    from spot import data, zoo
 
+    zoo.ensure(args.source, args.size)
     views = data.load_views(args.source, ("transitions", "qlearning"), size=args.size)
     dataset, qlearning = views["transitions"], views["qlearning"]
     returns = dataset.episode_returns
@@ -253,7 +261,8 @@ def cmd_datasets_info(args: argparse.Namespace) -> int:
 
 
 def cmd_datasets_generate(args: argparse.Namespace) -> int:
-    from spot.data.zoo import generate, is_variant, record
+    from spot import zoo
+    from spot.data.zoo import is_variant
 
     if args.record and args.size is not None:
         raise SpotError("--record applies to full-size datasets only (no --size)")
@@ -261,34 +270,41 @@ def cmd_datasets_generate(args: argparse.Namespace) -> int:
         if args.record and is_variant(name):
             raise SpotError(f"{name}: a variant is not the zoo's recipe; --record takes "
                             "the recipe's datasets only")
-        path = generate(name, args.size, progress=not args.quiet)
+        path = zoo.generate(name, args.size, progress=not args.quiet)
         print(path)
         if args.record:
-            print(json.dumps(record(name, progress=not args.quiet)))
+            print(json.dumps(zoo.record(name, progress=not args.quiet)))
     return 0
 
 
 def cmd_datasets_list(args: argparse.Namespace) -> int:
-    from spot.data.zoo import LEVELS, read_manifest, zoo_path, zoo_unavailable
-    from spot.envs import ENVS
+    from spot import zoo
+    from spot.data.zoo import read_manifest, zoo_ids, zoo_path
 
     manifest = read_manifest()
-    width = max(len(f"zoo/{family}-{level}") for family in ENVS for level in LEVELS)
-    for family in ENVS:
-        for level in LEVELS:
-            name = f"zoo/{family}-{level}"
-            state = "cached" if zoo_path(name).is_file() else (
-                "generatable" if zoo_unavailable(name) is None
-                else "needs the SAC behaviour run")
-            stats = manifest["datasets"].get(name, {})
-            score = (f"  score {stats['normalized_score']:.1f}" if "normalized_score" in stats
-                     else "")
-            print(f"{name:<{width}}  {state}{score}")
+    width = max(map(len, zoo_ids()))
+    for name in zoo_ids():
+        state = "cached" if zoo_path(name).is_file() else (
+            "generatable" if zoo.unavailable(name) is None else
+            "needs the AntMaze controller" if name.startswith("zoo/antmaze-") else
+            "needs the SAC behaviour run")
+        stats = manifest["datasets"].get(name, {})
+        score = (f"  score {stats['normalized_score']:.1f}" if "normalized_score" in stats
+                 else "")
+        print(f"{name:<{width}}  {state}{score}")
     return 0
 
 
+def cmd_datasets_select_controller(args: argparse.Namespace) -> int:
+    from spot.zoo.antmaze import select_controller
+
+    entry = select_controller(episodes=args.episodes)
+    print(json.dumps(entry["gate"], indent=2))
+    return 0 if entry["gate"]["passed"] else 1
+
+
 def cmd_datasets_select(args: argparse.Namespace) -> int:
-    from spot.data.zoo import record_references, select_policies
+    from spot.zoo.locomotion import record_references, select_policies
 
     for family in args.envs:
         entry = select_policies(family, expert_now=args.expert_now)
@@ -299,7 +315,8 @@ def cmd_datasets_select(args: argparse.Namespace) -> int:
 
 
 def cmd_datasets_verify(args: argparse.Namespace) -> int:
-    from spot.data.zoo import read_manifest, verify, zoo_path
+    from spot.data.zoo import read_manifest, zoo_path
+    from spot.zoo.manifest import verify
 
     manifest = read_manifest()
     listed = manifest["datasets"]
@@ -321,7 +338,7 @@ def cmd_datasets_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_datasets_card(args: argparse.Namespace) -> int:
-    from spot.data.card import write_card
+    from spot.zoo.card import write_card
 
     print(write_card(args.out))
     return 0
@@ -330,7 +347,7 @@ def cmd_datasets_card(args: argparse.Namespace) -> int:
 def cmd_datasets_train_behavior(args: argparse.Namespace) -> int:
     import torch
 
-    from spot.data.zoo import behavior_run_dir, train_behavior
+    from spot.zoo.locomotion import behavior_run_dir, train_behavior
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -456,7 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     finetune.add_argument("--lam-decay-steps", type=int, metavar="T",
                           help="SPOT: lambda_t = lambda max(lam_end, 1 - t/T), so it reaches its "
                                "floor at (1 - lam_end) T (default T: --steps)")
-    finetune.add_argument("--discount", type=float, help="discount online (default: offline's)")
+    finetune.add_argument("--discount", type=float,
+                          help="discount online (default: the offline run's; SPOT on the large "
+                               "AntMazes 0.995, as its authors)")
     finetune.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                           help="override an agent setting online, e.g. --set exploration_noise=0.2")
     finetune.add_argument("--eval-every", type=int, default=5000)
@@ -603,6 +622,11 @@ def build_parser() -> argparse.ArgumentParser:
     select.add_argument("--expert-now", action="store_true",
                         help="choose the expert among the snapshots so far, before the run ends")
     select.set_defaults(func=cmd_datasets_select)
+    controller = datasets_commands.add_parser(
+        "select-controller", help="gate the AntMaze controller's best snapshots on every maze "
+                                  "and ship the best that reaches the goal in 80%% of episodes")
+    controller.add_argument("--episodes", type=int, default=50, help="episodes a maze")
+    controller.set_defaults(func=cmd_datasets_select_controller)
     verify = datasets_commands.add_parser(
         "verify", help="recompute checksums and statistics of cached zoo files")
     verify.set_defaults(func=cmd_datasets_verify)
@@ -611,7 +635,9 @@ def build_parser() -> argparse.ArgumentParser:
     card.set_defaults(func=cmd_datasets_card)
     behavior = datasets_commands.add_parser(
         "train-behavior", help="run (or resume) the SAC runs behind the zoo's datasets")
-    behavior.add_argument("envs", nargs="+", metavar="ENV", help="hopper, walker2d, halfcheetah")
+    behavior.add_argument("envs", nargs="+", metavar="ENV",
+                          help="hopper, walker2d, halfcheetah; ant-goal: the AntMaze datasets' "
+                               "goal-reaching ant")
     behavior.add_argument("--steps", type=int,
                           help="SAC steps (default: the run's recorded budget; more extends a "
                                "run, also a finished one, from its last checkpoint)")

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from spot import data
+from spot import data, zoo
 from spot.data.scores import normalize
 from spot.envs import env_info, make_env
 from spot.errors import SpotError
@@ -221,7 +221,8 @@ def train(c: ConventionalConfig, run_dir: str | Path, progress: bool = True,
 
 
 def _train(c: ConventionalConfig, run: RunDir, digest: str, progress: bool, stop: int) -> dict:
-    dataset = data.load(c.dataset, view="qlearning", size=c.dataset_size, progress=progress)
+    zoo.ensure(c.dataset, c.dataset_size, progress=progress)
+    dataset = data.load(c.dataset, view="qlearning", size=c.dataset_size)
     checksum = data.data_checksum(dataset)
     info = env_info(dataset.family)
     view = {"observations": dataset.observations, "actions": dataset.actions,

@@ -1,4 +1,4 @@
-"""Dataset family -> gymnasium MuJoCo v5 environment.
+"""Dataset family -> gymnasium MuJoCo v5 environment (AntMaze: gymnasium-robotics', `spot.antmaze`).
 
 D4RL's Gym-MuJoCo v2 data was recorded on gym's mujoco-py v2 envs; those no longer install, so
 every dataset of a family is evaluated on the maintained v5 env of the same body (for D4RL's
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import mujoco
 
+from spot import antmaze
 from spot.errors import SpotError
 
 
@@ -43,6 +44,13 @@ ENVS = {
     "hopper": EnvInfo("hopper", "Hopper-v5", 11, 3),
     "walker2d": EnvInfo("walker2d", "Walker2d-v5", 17, 6),
 }
+# AntMaze's evaluation envs, one per maze (a dataset's family is "antmaze", its env the maze's).
+ANTMAZE_ENVS = {f"antmaze-{maze.name}": EnvInfo(f"antmaze-{maze.name}", maze.gym_id,
+                                                antmaze.OBS_DIM, antmaze.ACT_DIM,
+                                                max_episode_steps=maze.max_episode_steps)
+                for maze in antmaze.MAZES.values()}
+# The goal-reaching ant behind the local AntMaze datasets (trained online, `spot.zoo.antmaze`).
+ANTMAZE_ENVS["ant-goal"] = EnvInfo("ant-goal", "Ant-v5", antmaze.OBS_DIM, antmaze.ACT_DIM)
 
 # "Ant_maze_..." is how D4RL names AntMaze files, also those not in its list (antmaze-ultra).
 # A family is a word of the name, delimited by - or _: hopper_medium-v2,
@@ -64,13 +72,28 @@ def family_of(name: str) -> str | None:
     return None
 
 
-def env_info(family: str | None) -> EnvInfo:
-    if family in ENVS:
-        return ENVS[family]
-    if family == "antmaze":
-        raise SpotError("AntMaze evaluation is not supported yet (it comes with the AntMaze issue)")
-    known = ", ".join(ENVS)
-    raise SpotError(f"no evaluation environment for dataset family {family!r}; known: {known}")
+def env_of(family: str | None, name: str) -> str | None:
+    """The evaluation env (a key of `env_info`) of a dataset of ``family`` named ``name``: the
+    family itself for locomotion, ``antmaze-<maze>`` for AntMaze (None when the name does not
+    say which maze)."""
+    if family != "antmaze":
+        return family
+    maze = antmaze.maze_of(name)
+    return f"antmaze-{maze}" if maze else None
+
+
+def env_info(env: str | None) -> EnvInfo:
+    """``env``: a locomotion family (hopper) or an AntMaze maze's env (antmaze-umaze)."""
+    if env in ENVS:
+        return ENVS[env]
+    if env in ANTMAZE_ENVS:
+        return ANTMAZE_ENVS[env]
+    if env == "antmaze":
+        raise SpotError("an AntMaze dataset whose name does not say its maze (umaze, medium, "
+                        "large) has no evaluation env; name the file after its D4RL id "
+                        "(antmaze-umaze-v2.hdf5)")
+    known = ", ".join([*ENVS, *ANTMAZE_ENVS])
+    raise SpotError(f"no evaluation environment for {env!r}; known: {known}")
 
 
 # D4RL recorded its walker2d files on gym's Walker2d-v2, whose right foot has friction 0.9;
@@ -90,7 +113,11 @@ def recorded_model(family: str | None, kind: str, env_id: str | None = None) -> 
     return D4RL_MODELS.get(family)
 
 
-def make_env(family: str, model: str | None = None) -> gym.Env:
-    """The evaluation environment of ``family``, on ``model`` (an XML file gymnasium ships,
-    `recorded_model`) instead of its own if given."""
-    return gym.make(env_info(family).gym_id, **({"xml_file": model} if model else {}))
+def make_env(env: str, model: str | None = None) -> gym.Env:
+    """The evaluation environment ``env`` (`env_info`), on ``model`` (an XML file gymnasium
+    ships, `recorded_model`) instead of its own if given."""
+    if env == "ant-goal":
+        return antmaze.make_ant_goal()
+    if env in ANTMAZE_ENVS:
+        return antmaze.make_antmaze(env.removeprefix("antmaze-"))
+    return gym.make(env_info(env).gym_id, **({"xml_file": model} if model else {}))

@@ -22,14 +22,14 @@ def episode_seed(seed: int, episode: int) -> int:
 
 
 class Evaluator:
-    def __init__(self, family: str, episodes: int, seeds: Sequence[int],
+    def __init__(self, env: str, episodes: int, seeds: Sequence[int],
                  model: str | None = None):
         """``model``: the MuJoCo model the data was recorded on (`spot.envs.recorded_model`),
         if not the env's own."""
-        self.info = env_info(family)
+        self.info = env_info(env)  # a family, or an AntMaze maze's env
         self.seeds = list(seeds)
         self.episodes = episodes
-        self.envs = [[make_env(family, model) for _ in range(episodes)] for _ in self.seeds]
+        self.envs = [[make_env(env, model) for _ in range(episodes)] for _ in self.seeds]
 
     def __call__(self, policy: BatchPolicy) -> np.ndarray:
         """Undiscounted returns, shape (members, episodes)."""

@@ -37,6 +37,7 @@ def train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
     """Train one run (in this process or a worker); a failure is written, not raised."""
     import torch
 
+    from spot import zoo
     from spot.train import Trainer
 
     if threads:
@@ -51,6 +52,8 @@ def train_cell(config: dict, run_dir: str, threads: int | None) -> dict:
             # An earlier attempt's failure stays on record until this attempt starts.
             run.failed_path.unlink(missing_ok=True)
             try:
+                train = config["train"]
+                zoo.ensure(train["dataset"], train["dataset_size"], progress=False)
                 return Trainer(config, run_dir, progress=False).fit()
             except Exception as error:  # noqa: BLE001 - one run's failure must not stop the grid
                 reason = f"{type(error).__name__}: {error}".splitlines()[0]

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from spot import conventional
+from spot import conventional, zoo
 from spot.errors import SpotError
 from spot.report import save_figure
 from spot.runs import RunDir, atomic_write_text, run_hash
@@ -84,6 +84,7 @@ def train_side(check: FidelityCheck, side: str, progress: bool = True,
     if stop_at is not None and (stop_at < 1 or stop_at % check.eval_every):
         raise SpotError(f"--stop-at must be a positive multiple of eval_every "
                         f"({check.eval_every}), got {stop_at}")
+    zoo.ensure(check.dataset, check.dataset_size, progress=progress)
     for seed in check.seeds:
         path = check.run_dir(side, seed)
         print(f"spot: {side} seed {seed}: {path}", flush=True)
@@ -323,11 +324,12 @@ def _bootstrap_rows(check: FidelityCheck, frame: pd.DataFrame) -> list[str]:
 
 def build_report(check: FidelityCheck, out: Path, horizon: int | None = None) -> Path:
     """``report.md``, ``curves.png`` and ``summary.json`` from the run directories alone."""
-    from spot import data
+    from spot import data, zoo
     from spot.machine import cpu_label
 
     horizon = horizon or check.steps
-    dataset = data.load(check.dataset, size=check.dataset_size, progress=False)
+    zoo.ensure(check.dataset, check.dataset_size, progress=False)
+    dataset = data.load(check.dataset, size=check.dataset_size)
     behavior = float(dataset.behavior_scores().mean())
     returns = dataset.episode_returns
     falls = int(dataset.terminals.sum())  # the qlearning view keeps every terminal row

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import pickle
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 import torch
@@ -82,6 +83,22 @@ def training_episode_seed(seed: int, episode: int) -> int:
     return 10_000 * (seed + 200) + episode
 
 
+def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit:
+    """The time limit among an env's wrappers (outermost for gym.make's envs, inside the
+    AntMaze wrapper for AntMaze's)."""
+    while not isinstance(env, gym.wrappers.TimeLimit):
+        env = env.env
+    return env
+
+
+def _episode_state(env: gym.Env):
+    """An env's own state of the running episode beyond the simulator, if it has any."""
+    try:
+        return env.get_wrapper_attr("episode_state")()
+    except AttributeError:
+        return None
+
+
 class EnvironmentFeed:
     """One environment per member, stepped once per training step into a `ReplayBuffer`.
 
@@ -89,13 +106,13 @@ class EnvironmentFeed:
     in D4RL; the observation after the last step is the true next observation.
     """
 
-    def __init__(self, family: str, seeds: list[int], buffer: ReplayBuffer, normalizer,
+    def __init__(self, env: str, seeds: list[int], buffer: ReplayBuffer, normalizer,
                  model: str | None = None):
-        self.info = env_info(family)
+        self.info = env_info(env)  # a family, or an AntMaze maze's env
         self.seeds = seeds
         self.buffer = buffer
         self.normalizer = normalizer
-        self.envs = [make_env(family, model) for _ in seeds]
+        self.envs = [make_env(env, model) for _ in seeds]
         self.episodes = [0] * len(seeds)
         self.running_returns = np.zeros(len(seeds))
         self.observations = np.stack([self._reset(k) for k in range(len(seeds))])
@@ -136,16 +153,21 @@ class EnvironmentFeed:
         return {"observations": self.observations.copy(), "episodes": list(self.episodes),
                 "running_returns": self.running_returns.copy(),
                 "mujoco": [pickle.dumps(env.unwrapped.data) for env in self.envs],
-                "elapsed_steps": [env._elapsed_steps for env in self.envs]}
+                "elapsed_steps": [_time_limit(env)._elapsed_steps for env in self.envs],
+                # what an env keeps beyond the simulator (AntMaze's goal and its generator)
+                "episode_state": [_episode_state(env) for env in self.envs]}
 
     def load_state_dict(self, state: dict) -> None:
         self.observations = state["observations"].copy()
         self.episodes = list(state["episodes"])
         self.running_returns = state["running_returns"].copy()
-        for env, data, elapsed in zip(self.envs, state["mujoco"], state["elapsed_steps"],
-                                      strict=True):
+        for k, (env, data, elapsed) in enumerate(zip(self.envs, state["mujoco"],
+                                                     state["elapsed_steps"], strict=True)):
             mujoco.mj_copyData(env.unwrapped.data, env.unwrapped.model, pickle.loads(data))
-            env._elapsed_steps = elapsed
+            _time_limit(env)._elapsed_steps = elapsed
+            episode = state.get("episode_state", [None] * len(self.envs))[k]
+            if episode is not None:
+                env.get_wrapper_attr("load_episode_state")(episode)
 
     def close(self) -> None:
         for env in self.envs:

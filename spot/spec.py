@@ -20,7 +20,7 @@ from spot.paths import REPRODUCTIONS
 
 SPEC_KEYS = {"name": str, "title": str, "description": str, "methods": list, "datasets": list,
              "hyperparameters": dict, "paper": dict, "profiles": dict, "figure": str,
-             "regression": dict, "support": dict}
+             "regression": dict, "support": dict, "findings": dict}
 # A method's ``paper`` is the column prefix of a wide paper file (``spot`` for ``spot_mean`` and
 # ``spot_std``), or, for a long one (``dataset, score_mean, score_std`` and key columns), the
 # values of its key columns: ``{method: BCQ, knob: phi, value: 0.05}``.
@@ -31,9 +31,10 @@ METHOD_TRAIN_KEYS = {"precision": str}
 PROFILE_KEYS = {"description": str, "data": str, "size": int, "steps": int, "seeds": list,
                 "eval_every": int, "eval_episodes": int, "log_every": int, "agent": dict,
                 "members": int, "families": dict, "datasets": list}
-# What a profile may set for one environment family's rows alone (AntMaze's evaluation).
-FAMILY_KEYS = {"steps": int, "eval_every": int, "eval_episodes": int, "log_every": int,
-               "agent": dict}
+# What a profile may set for one environment family's rows alone (AntMaze's evaluation and
+# data: the zoo has no random AntMaze).
+FAMILY_KEYS = {"data": str, "size": int, "steps": int, "eval_every": int, "eval_episodes": int,
+               "log_every": int, "agent": dict}
 FAMILIES = ("halfcheetah", "hopper", "walker2d", "antmaze")
 PAPER_KEYS = {"file": str, "suffix": str, "seeds": int}
 REGRESSION_KEYS = {"tolerance": float, "expected_file": str}
@@ -134,6 +135,8 @@ class Spec:
     figure: str | None = None
     regression: dict = field(default_factory=dict)
     support: dict = field(default_factory=dict)
+    # profile -> what was checked about its runs and found (Markdown lines, in its report)
+    findings: dict = field(default_factory=dict)
     path: Path | None = None
 
     def for_profile(self, profile: Profile) -> Spec:
@@ -236,6 +239,8 @@ def load_spec(name: str):
                 raise SpotError(f"{where}: families.{family} must be a mapping")
             _check(values, FAMILY_KEYS, f"{where}: families.{family}")
             _check_at_least_one(values, f"{where}: families.{family}")
+            if "data" in values:
+                _check_data_pattern(values["data"], f"{where}: families.{family}")
         profiles[name_] = Profile(name=name_, **profile)
         profiles[name_].description = profiles[name_].description.strip()  # YAML's folded ">"
     _check(raw.get("paper", {}), PAPER_KEYS, f"{path}: paper")
@@ -243,6 +248,11 @@ def load_spec(name: str):
     _check(raw.get("regression", {}), REGRESSION_KEYS, f"{path}: regression")
     _check(raw.get("support", {}), SUPPORT_KEYS, f"{path}: support")
     _check_at_least_one_of(raw.get("support", {}), ("states", "samples"), f"{path}: support")
+    for name_, lines in raw.get("findings", {}).items():
+        if name_ not in profiles:
+            raise SpotError(f"{path}: findings for {name_!r}, not a profile of the spec")
+        if not isinstance(lines, list) or not all(isinstance(line, str) for line in lines):
+            raise SpotError(f"{path}: findings.{name_} must be a list of strings")
     for dataset, values in raw.get("hyperparameters", {}).items():
         if dataset not in raw["datasets"]:
             raise SpotError(f"{path}: hyperparameters for {dataset!r}, not a dataset of the spec")
@@ -299,20 +309,22 @@ def _check_profile_values(profile: dict, where: str) -> None:
     if len(set(seeds)) != len(seeds):
         raise SpotError(f"{where}: seeds repeat a seed: {seeds!r}")
     _check_at_least_one(profile, where)
+    _check_data_pattern(profile["data"], where)
+
+
+def _check_data_pattern(data: str, where: str) -> None:
     try:
-        names = [name for _, name, _, _ in string.Formatter().parse(profile["data"])
-                 if name is not None]
+        names = [name for _, name, _, _ in string.Formatter().parse(data) if name is not None]
     except ValueError as error:
-        raise SpotError(f"{where}: data {profile['data']!r} is not a valid pattern "
-                        f"({error})") from None
+        raise SpotError(f"{where}: data {data!r} is not a valid pattern ({error})") from None
     unknown = [n for n in names if n not in PLACEHOLDERS]
     if unknown:
-        raise SpotError(f"{where}: data {profile['data']!r} names {{{unknown[0]}}}; a data "
+        raise SpotError(f"{where}: data {data!r} names {{{unknown[0]}}}; a data "
                         f"pattern may name {', '.join('{' + p + '}' for p in PLACEHOLDERS)}")
     try:  # what parsing lets through: {env!x}, {env:d}, {env:{x}}
-        profile["data"].format(env="hopper", level="medium")
+        data.format(env="hopper", level="medium")
     except (ValueError, KeyError, IndexError) as error:
-        raise SpotError(f"{where}: data {profile['data']!r} is not a valid pattern "
+        raise SpotError(f"{where}: data {data!r} is not a valid pattern "
                         f"({type(error).__name__}: {error})") from None
 
 
@@ -408,8 +420,11 @@ def _row_parts(row: str) -> tuple[str, str]:
 
 def dataset_source(row: str, profile: Profile) -> tuple[str | None, str | None]:
     """(dataset id, None) for a spec row under a profile, or (None, why it cannot run)."""
+    from spot.data.zoo import zoo_ids
+
     env, level = _row_parts(row)
     source = profile.data.format(env=env, level=level)
-    if env == "antmaze" and (source.startswith("zoo/") or profile.data.startswith("zoo/")):
-        return None, "not run: no AntMaze data"
+    if env == "antmaze" and source.startswith("zoo/") and source not in zoo_ids():
+        # a pattern such as smoke's zoo/{env}-random (families.antmaze.data names D4RL's six)
+        return None, f"not run: the zoo has no {source}"
     return source, None

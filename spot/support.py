@@ -63,7 +63,7 @@ def _evaluation_model(dataset, settings: SupportSettings, device: torch.device):
     from spot.envs import env_info
     from spot.normalization import StateNormalizer
 
-    info = env_info(dataset.family)
+    info = env_info(dataset.env)
     model = make_behavior_model(1, info.obs_dim, info.act_dim, info.max_action,
                                 settings.behavior).to(device)
     identity = StateNormalizer.from_observations(dataset.observations, enabled=False)
@@ -92,7 +92,7 @@ def _mean_log_density(model, observations: torch.Tensor, actions: torch.Tensor,
 def measure_run(run_dir: Path, settings: SupportSettings, device: str = "cpu") -> dict | None:
     """``support.json`` of one finished run, measured now from its checkpoint; None when the
     run has no checkpoint to measure (its file, if any, is kept)."""
-    from spot import data
+    from spot import data, zoo
     from spot.agents import algorithm
     from spot.config import TrainConfig, config_from_dict
     from spot.envs import env_info
@@ -106,9 +106,9 @@ def measure_run(run_dir: Path, settings: SupportSettings, device: str = "cpu") -
     if state is None:
         return None
     train = config_from_dict(TrainConfig, config["train"], "train config")
-    dataset = data.load(train.dataset, view=train.view, size=train.dataset_size,
-                        progress=False)
-    info = env_info(dataset.family)
+    zoo.ensure(train.dataset, train.dataset_size, progress=False)
+    dataset = data.load(train.dataset, view=train.view, size=train.dataset_size)
+    info = env_info(dataset.env)
     agent_cls = algorithm(train.algo)
     agent = agent_cls(config_from_dict(agent_cls.Config, config["agent"], "agent config"),
                       info.obs_dim, info.act_dim, info.max_action, train.members, device)

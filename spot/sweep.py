@@ -148,9 +148,9 @@ def _unavailable(source: str, run_dir: Path, profile: Profile) -> str | None:
     if not source.startswith("zoo/") or any(
             p.is_file() for p in (run.result_path, run.checkpoint_path, run.metrics_path)):
         return None
-    from spot.data.zoo import zoo_unavailable
+    from spot.zoo import unavailable
 
-    why = zoo_unavailable(source, profile.size)
+    why = unavailable(source, profile.size)
     return f"not run: {why}" if why else None
 
 

@@ -239,8 +239,9 @@ class Trainer:
     def _train(self, digest: str) -> dict:
         t = self.train
         device = check_device(t.device)
-        dataset = (data.load(t.dataset, view=t.view, size=t.dataset_size, progress=self.progress)
-                   if t.dataset else None)
+        # A zoo dataset is made before the trainer starts (spot.zoo.ensure: the generation
+        # package sits above the trainer)
+        dataset = data.load(t.dataset, view=t.view, size=t.dataset_size) if t.dataset else None
         family = dataset.family if dataset else t.env
         if dataset is not None and family is None:
             known = ", ".join(ENVS)
@@ -258,7 +259,8 @@ class Trainer:
                   "view, as D4RL's qlearning_dataset, joins each to the next episode; the "
                   "transitions view (spot train --view transitions) keeps episodes apart",
                   file=sys.stderr)
-        info = env_info(family)
+        env = dataset.env if dataset else t.env  # AntMaze: the dataset's maze's env
+        info = env_info(env)
         # Before training: it reads every array of the file, so a damaged one that no view
         # uses stops the run here, not after its last step.
         checksum = data.data_checksum(dataset) if dataset else None
@@ -271,7 +273,9 @@ class Trainer:
             obs_dim, act_dim = dataset.obs_dim, dataset.act_dim
             ref_scores = (dataset.ref_min_score, dataset.ref_max_score)
         else:
-            ref_scores = D4RL_REF_SCORES[family]
+            # an env without D4RL's references (the AntMaze controller's goal-reaching ant): its
+            # scores are NaN, its returns what they are
+            ref_scores = D4RL_REF_SCORES.get(family, (None, None))
         agent_cls = algorithm(t.algo)
         agent_config = config_from_dict(agent_cls.Config, self.config["agent"])
         agent = agent_cls(agent_config, obs_dim, act_dim, info.max_action, t.members, device)
@@ -298,7 +302,7 @@ class Trainer:
                 fields = zip(BUFFER_FIELDS, self._to_device(dataset, normalizer, device),
                              strict=True)
                 buffer.extend(**{key: value for key, value in fields})
-            feed = EnvironmentFeed(family, t.member_seeds, buffer, normalizer,
+            feed = EnvironmentFeed(env, t.member_seeds, buffer, normalizer,
                                    dataset.env_model if dataset else None)
             sample = partial(buffer.sample, agent_config.batch_size)
         else:
@@ -308,7 +312,7 @@ class Trainer:
             rows_probed = torch.as_tensor(probe_indices(len(dataset), t.probe_size),
                                           device=device)
             probe_pairs = (tensors[0][rows_probed], tensors[1][rows_probed])
-        evaluator = Evaluator(family, t.eval_episodes, t.member_seeds,
+        evaluator = Evaluator(env, t.eval_episodes, t.member_seeds,
                               dataset.env_model if dataset else None)
 
         def deterministic(observations: np.ndarray) -> np.ndarray:
@@ -449,7 +453,8 @@ class Trainer:
     @staticmethod
     def _evaluate(evaluator: Evaluator, policy, ref_scores, rows: list[dict], prefix: str):
         returns = evaluator(policy)
-        scores = normalize(returns, *ref_scores)
+        scores = (np.full_like(returns, np.nan) if None in ref_scores
+                  else normalize(returns, *ref_scores))
         for k, row in enumerate(rows):
             row |= {f"{prefix}_return": returns[k].mean(), f"{prefix}_return_std": returns[k].std(),
                     f"{prefix}_score": scores[k].mean(), f"{prefix}_score_std": scores[k].std()}
@@ -491,7 +496,7 @@ class Trainer:
         return {
             "status": "diverged" if any(m["diverged"] for m in members) else "finished",
             "algo": t.algo, "dataset": dataset.name if dataset else None,
-            "env": env_info(dataset.family if dataset else t.env).gym_id,
+            "env": env_info(dataset.env if dataset else t.env).gym_id,
             "env_model": dataset.env_model if dataset else None,
             "data_source": dataset.describe_source() if dataset else "online",
             "data_checksum": checksum,

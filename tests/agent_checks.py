@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from spot import zoo
 from spot.config import config_from_dict
 from spot.errors import SpotError
 from spot.train import TrainConfig, Trainer, resolve_config
@@ -20,6 +21,7 @@ def resumed_metrics_header(tmp_path: Path, algo: str, agent: dict, steps: int,
     config = resolve_config(TrainConfig(algo=algo, dataset="zoo/hopper-random",
                                         dataset_size=3000, steps=steps, eval_every=100,
                                         eval_episodes=2, log_every=100), agent)
+    zoo.ensure("zoo/hopper-random", 3000, progress=False)
     Trainer(config, tmp_path / "whole", progress=False).fit()
     assert Trainer(config, tmp_path / "paused", progress=False, stop_at=stop_at).fit()[
         "status"] == "paused"

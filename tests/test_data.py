@@ -283,9 +283,14 @@ def test_float_flags_are_accepted(tmp_path, d4rl_rows):
 
 
 def test_zoo_random_is_d4rl_layout_and_reproducible(zoo_cache):
-    from spot.data.zoo import generate, zoo_path
+    from spot.data.zoo import zoo_path
+    from spot.zoo import ensure, generate
 
-    dataset = data.load("zoo/hopper-random", size=3000, progress=False)
+    with pytest.raises(DatasetError, match=r"zoo/hopper-random \(2,999 rows\) is not generated "
+                       r"on this machine .* spot datasets generate zoo/hopper-random --size 2999"):
+        data.load("zoo/hopper-random", size=2999)  # spot.data reads; spot.zoo makes
+    ensure("zoo/hopper-random", 3000, progress=False)
+    dataset = data.load("zoo/hopper-random", size=3000)
     path = zoo_path("zoo/hopper-random", 3000)
     assert path.parent.parent == zoo_cache
     with h5py.File(path) as handle:
@@ -303,14 +308,15 @@ def test_zoo_random_is_d4rl_layout_and_reproducible(zoo_cache):
 
 
 def test_zoo_unknown_id_and_missing_policy(tmp_path, monkeypatch):
-    import spot.data.zoo as zoo
+    from spot import zoo
 
-    monkeypatch.setattr(zoo, "ASSETS", tmp_path)
-    monkeypatch.setattr(zoo, "MANIFEST", tmp_path / "manifest.json")
+    monkeypatch.setenv("SPOT_ZOO_ASSETS", str(tmp_path))
     with pytest.raises(DatasetError, match="unknown zoo dataset"):
         data.load("zoo/pendulum-random")
+    with pytest.raises(DatasetError, match="unknown zoo dataset"):
+        zoo.ensure("zoo/pendulum-random")
     with pytest.raises(DatasetError, match="no shipped medium policy for hopper"):
-        data.load("zoo/hopper-medium", size=100)
+        zoo.ensure("zoo/hopper-medium", size=100)
 
 
 def test_datasets_info_reports_returns(capsys):

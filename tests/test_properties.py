@@ -60,7 +60,7 @@ def assert_one_line(error: BaseException, *names: str) -> None:
 def loads_or_refuses(source: Path, must_fail: bool = False) -> DatasetError | None:
     """Load ``source``; a refusal must be one line naming it. The refusal, or None."""
     try:
-        data.load_views(str(source), progress=False)
+        data.load_views(str(source))
     except DatasetError as error:
         assert_one_line(error, str(source))
         return error

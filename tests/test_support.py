@@ -93,7 +93,7 @@ def test_the_policy_of_the_data_scores_the_data_level(grid, monkeypatch):
     assert main(["reproduce", str(grid), "--profile", "smoke"]) == 0
     spec = load_spec(str(grid))
     cell = next(c for c in expand(spec, spec.profile("smoke")) if c.method.algo == "td3_bc")
-    dataset = data.load(cell.config["train"]["dataset"], size=600, progress=False)
+    dataset = data.load(cell.config["train"]["dataset"], size=600)
     state = torch.load(cell.run_dir / "checkpoint.pt", weights_only=False)
     normalized = StateNormalizer.from_state_dict(state["normalizer"])(dataset.observations)
     data_action = {row.tobytes(): action

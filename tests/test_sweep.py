@@ -134,7 +134,8 @@ def test_expand_skips_antmaze_without_data(tiny_spec):
     cells = expand(spec, spec.profile("smoke"))
     assert len(cells) == 8
     skipped = [c for c in cells if c.skipped]
-    assert len(skipped) == 4 and {c.skipped for c in skipped} == {"not run: no AntMaze data"}
+    assert len(skipped) == 4 and {c.skipped for c in skipped} == {
+        "not run: the zoo has no zoo/antmaze-random"}
     runnable = [c for c in cells if not c.skipped]
     assert len({c.run_dir for c in runnable}) == 4
     assert {c.config["agent"]["alpha"] for c in runnable} == {2.5, 10.0}
@@ -142,11 +143,8 @@ def test_expand_skips_antmaze_without_data(tiny_spec):
 
 def test_zoo_rows_whose_data_cannot_be_made_here_are_skipped_until_they_ran(
         tiny_spec, monkeypatch, capsys):
-    import spot.data.zoo as zoo
-
     monkeypatch.setenv("SPOT_DATA_DIR", str(tiny_spec.parent / "cache"))
-    monkeypatch.setattr(zoo, "ASSETS", tiny_spec.parent / "no-policies")
-    monkeypatch.setattr(zoo, "read_manifest", lambda: {"envs": {}})
+    monkeypatch.setenv("SPOT_ZOO_ASSETS", str(tiny_spec.parent / "no-policies"))
     path = tiny_spec.parent / "unavailable.yaml"
     path.write_text(TINY.replace("[hopper-random, antmaze-umaze]",
                                  "[hopper-medium-expert, hopper-medium-replay]")
@@ -273,7 +271,8 @@ def test_reproduce_writes_markdown_png_and_pdf(tiny_spec, capsys):
     out = tiny_spec.parent / "reports" / "tiny" / "smoke"
     markdown = (out / "report.md").read_text()
     for expected in ("Tiny grid", "`smoke`", "0, 1", "zoo (gymnasium v5, D4RL recipe)",
-                     "not run: no AntMaze data", "| 4 finished; 4 not run: no AntMaze data |",
+                     "not run: the zoo has no zoo/antmaze-random",
+                     "| 4 finished; 4 not run: the zoo has no zoo/antmaze-random |",
                      "± ", "commit",
                      "mean of all 2 of its evaluations (the whole run)"):
         assert expected in markdown, expected
@@ -898,3 +897,21 @@ def test_the_aggregates_figure_goes_once_the_report_no_longer_shows_it(tiny_spec
     build_report(spec, "smoke")
     assert "aggregates.png" not in (out / "report.md").read_text()
     assert not (out / "aggregates.png").exists()
+
+
+def test_a_profiles_findings_are_in_its_report_and_bad_ones_refused(tiny_spec):
+    from spot.report import build_report
+
+    findings = ('findings:\n  smoke:\n    - "TD3+BC on hopper-random: checked the\n'
+                '      actor loss, found it flat."\n')
+    tiny_spec.write_text(TINY + findings)
+    out = build_report(load_spec(str(tiny_spec)), "smoke")
+    markdown = (out / "report.md").read_text()
+    assert ("## What was checked and found\n\n- TD3+BC on hopper-random: checked the actor "
+            "loss, found it flat.") in markdown
+    assert (out / "report.pdf").stat().st_size > 0  # built (its compressed text not read)
+    for bad, message in (('findings:\n  quick: ["x"]\n', "findings for 'quick', not a profile"),
+                         ('findings:\n  smoke: "x"\n', "findings.smoke must be a list")):
+        tiny_spec.write_text(TINY + bad)
+        with pytest.raises(SpotError, match=message):
+            load_spec(str(tiny_spec))

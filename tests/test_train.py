@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 import torch
 
+from spot import zoo
 from spot.agents import Batch
 from spot.cli import main
 from spot.errors import SpotError
@@ -23,8 +24,11 @@ ARGS = ["--algo", "td3_bc", "--dataset", "zoo/hopper-random", "--size", "3000",
 
 
 def config(**train):
+    """A TD3+BC run's config on small random Hopper data, made here first (the trainer
+    reads datasets, `spot.zoo.ensure` makes them)."""
     values = dict(algo="td3_bc", dataset="zoo/hopper-random", dataset_size=3000, steps=400,
                   eval_every=200, eval_episodes=2, log_every=100) | train
+    zoo.ensure(values["dataset"], values["dataset_size"], progress=False)
     return resolve_config(TrainConfig(**values))
 
 
@@ -217,6 +221,7 @@ def test_td3_bc_updates_actor_only_every_second_step():
 def spot_config(**agent):
     train = TrainConfig(algo="spot", dataset="zoo/hopper-random", dataset_size=3000, steps=200,
                         eval_every=100, eval_episodes=2, log_every=100)
+    zoo.ensure(train.dataset, train.dataset_size, progress=False)
     return resolve_config(train, {"behavior_steps": 150, "behavior_hidden": [32, 32]} | agent)
 
 
@@ -306,7 +311,7 @@ def test_online_run_resumes_mid_episode_bit_for_bit(tmp_path):
     assert json.loads((killed / "result.json").read_text())["segments"] == segments
     # The run's buffer is what its actions replay into, across the kill (the zoo ships a
     # behaviour run's medium-replay as its actions).
-    from spot.data.zoo import replay_actions
+    from spot.zoo.locomotion import replay_actions
 
     buffer = torch.load(killed / "checkpoint.pt", weights_only=False)["buffer"]
     rows = {key: value[0].numpy() for key, value in buffer["data"].items()}

@@ -12,10 +12,19 @@ import numpy as np
 import pytest
 import torch
 
-import spot.data.zoo as zoo
+import spot.data.zoo as files
+import spot.zoo.locomotion as zoo
 from spot import data
 from spot.errors import RunBusy
 from spot.sac import TanhGaussianActor
+from spot.zoo import ensure
+from spot.zoo.manifest import verify
+
+
+def load(dataset_id: str, size: int, **options) -> data.Dataset:
+    """Make a zoo dataset (`spot.zoo.ensure`) and read it (`spot.data.load`)."""
+    ensure(dataset_id, size, progress=False)
+    return data.load(dataset_id, size=size, **options)
 
 
 @functools.cache
@@ -28,8 +37,7 @@ def random_run_rows() -> dict[str, np.ndarray]:
 @pytest.fixture
 def behavior_run(tmp_path, monkeypatch):
     """A fake finished Hopper SAC run: snapshots, stochastic evaluations and a replay buffer."""
-    monkeypatch.setattr(zoo, "ASSETS", tmp_path / "assets")
-    monkeypatch.setattr(zoo, "MANIFEST", tmp_path / "assets" / "manifest.json")
+    monkeypatch.setenv("SPOT_ZOO_ASSETS", str(tmp_path / "assets"))
     monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / "cache"))
     run = zoo.behavior_run_dir("hopper")
     (run / "snapshots").mkdir(parents=True)
@@ -114,7 +122,7 @@ def test_another_runs_medium_replay_is_dropped_even_at_the_same_step(behavior_ru
     assert entry["behavior_run"]["segments"] == [{"from_step": 0, "commit": "b"}]
     assert "differs from the run that made it" in entry["policies"]["medium"]["this_run"]
     assert entry["medium_replay"]["rows"] == 20_000
-    assert entry["medium_replay"]["snapshot_sha256"] == zoo._file_sha(
+    assert entry["medium_replay"]["snapshot_sha256"] == zoo.file_sha(
         behavior_run / "snapshots" / "step_00020000.pt")
     assert not zoo.zoo_path("zoo/hopper-medium-replay").exists()
     assert "zoo/hopper-medium-replay" not in zoo.read_manifest()["datasets"]
@@ -136,9 +144,9 @@ def test_medium_replay_ships_as_actions_that_replay_into_the_file(behavior_run):
     assert zoo.select_policies("hopper")["medium_replay"]["actions"] == actions  # same run: kept
     shutil.rmtree(behavior_run)  # a fresh machine: no SAC run, no cached file
     path.unlink()
-    assert zoo.zoo_unavailable("zoo/hopper-medium-replay") is None
+    assert zoo.unavailable("zoo/hopper-medium-replay") is None
     zoo.generate("zoo/hopper-medium-replay", progress=False)
-    assert zoo.content_checksum(path) == recorded and zoo.verify() == []
+    assert files.content_checksum(path) == recorded and verify() == []
     tail = zoo.generate("zoo/hopper-medium-replay", size=1500, progress=False)
     with h5py.File(tail) as small, h5py.File(path) as full:
         assert np.array_equal(small["observations"][()], full["observations"][-1500:])
@@ -149,7 +157,7 @@ def test_medium_replay_ships_as_actions_that_replay_into_the_file(behavior_run):
         zoo.record("zoo/hopper-medium-replay")
     with open(zoo.action_log_path("hopper"), "ab") as handle:
         handle.write(b"\0")
-    assert any(p.startswith("hopper medium-replay actions:") for p in zoo.verify())
+    assert any(p.startswith("hopper medium-replay actions:") for p in verify())
     with pytest.raises(zoo.DatasetError, match="another sha256"):
         zoo.generate("zoo/hopper-medium-replay", size=100, progress=False)
 
@@ -222,7 +230,7 @@ def test_expert_waits_for_the_finished_run(behavior_run):
 def test_every_level_generates_in_d4rl_layout(behavior_run):
     zoo.select_policies("hopper")
     for level in ("medium", "expert", "medium-expert", "medium-replay"):
-        dataset = data.load(f"zoo/hopper-{level}", size=1500, progress=False)
+        dataset = load(f"zoo/hopper-{level}", size=1500)
         assert dataset.source == "zoo", level
     with h5py.File(zoo.zoo_path("zoo/hopper-medium", 1500)) as handle:
         assert handle["metadata/behavior_step"][()] == 20_000
@@ -237,8 +245,7 @@ def test_every_level_generates_in_d4rl_layout(behavior_run):
     with h5py.File(zoo.zoo_path("zoo/hopper-medium-replay", 1500)) as handle:
         assert handle["metadata/seed"][()] == zoo.BEHAVIOR_SEED  # the SAC run's own
     assert 0 < cut <= 1500 and rows == min(3000, cut + 1500)
-    replay = data.load("zoo/hopper-medium-replay", size=1500, view="transitions",
-                       progress=False)
+    replay = load("zoo/hopper-medium-replay", size=1500, view="transitions")
     expected = random_run_rows()["terminals"][18_500:20_000]  # the buffer's rows before 20k
     assert len(replay) == 1500 and replay.terminals.sum() == expected.sum() > 0
 
@@ -246,9 +253,9 @@ def test_every_level_generates_in_d4rl_layout(behavior_run):
 def test_collection_is_bit_for_bit_reproducible_and_verified(behavior_run):
     zoo.select_policies("hopper")
     path = zoo.generate("zoo/hopper-expert", size=800, progress=False)
-    first = zoo.content_checksum(path)
+    first = files.content_checksum(path)
     zoo.generate("zoo/hopper-expert", size=800, progress=False)
-    assert zoo.content_checksum(path) == first
+    assert files.content_checksum(path) == first
 
 
 def test_the_collecting_policy_is_the_snapshots_network(behavior_run):
@@ -279,7 +286,7 @@ COLLECT = """
 import hashlib, sys
 import numpy as np
 import gymnasium as gym
-import spot.data.zoo as zoo
+import spot.zoo.collect as zoo
 policy = zoo.SnapshotPolicy(sys.argv[1], "hopper")
 outputs = [policy.network(obs) for obs in np.random.default_rng(0).normal(size=(200, 11))]
 rows = zoo.rollout(gym.make("Hopper-v5"), policy, 300, seed=1, progress=False)
@@ -307,26 +314,26 @@ def test_verify_catches_a_changed_file(behavior_run, monkeypatch, capsys):
 
     assert main(["datasets", "verify"]) == 1  # nothing cached: nothing verified is no pass
     assert "no manifest dataset is in the cache" in capsys.readouterr().err
-    monkeypatch.setattr(zoo, "FULL_SIZE", 700)
+    monkeypatch.setattr(files, "FULL_SIZE", 700)
     zoo.select_policies("hopper")
     zoo.generate("zoo/hopper-random", progress=False)
     zoo.record("zoo/hopper-random")
-    assert zoo.verify() == []
+    assert verify() == []
     assert main(["datasets", "verify"]) == 0
     with h5py.File(zoo.zoo_path("zoo/hopper-random"), "r+") as handle:
         reward = handle["rewards"][0]
         handle["rewards"][0] = reward + 1.0
-    problems = zoo.verify()
+    problems = verify()
     assert any("checksum" in p for p in problems) and any("return_mean" in p for p in problems)
     with h5py.File(zoo.zoo_path("zoo/hopper-random"), "r+") as handle:
         handle["rewards"][0] = reward  # back, and a last-digit change no statistic sees
         handle["infos/qpos"][0, 0] = np.nextafter(handle["infos/qpos"][0, 0], np.inf)
-    [problem] = zoo.verify()
+    [problem] = verify()
     assert "statistics agree to 1e-5" in problem and "rounded differently" in problem
     assert zoo.read_manifest()["datasets"]["zoo/hopper-random"]["made_on"]["cpu_capability"]
     with open(zoo.policy_path("hopper", "medium"), "ab") as handle:  # a shipped policy too
         handle.write(b"\0")
-    assert any(p.startswith("hopper medium policy:") for p in zoo.verify())
+    assert any(p.startswith("hopper medium policy:") for p in verify())
 
 
 def test_generating_on_first_use_leaves_the_callers_random_state_alone(behavior_run):
@@ -343,12 +350,12 @@ def test_generating_on_first_use_leaves_the_callers_random_state_alone(behavior_
 def test_the_card_checks_each_level_against_its_target(behavior_run, monkeypatch):
     import shutil
 
-    from spot.data.card import card_markdown
     from spot.paths import REPRODUCTIONS
+    from spot.zoo.card import card_markdown
 
-    zoo.ASSETS.mkdir(parents=True, exist_ok=True)
-    shutil.copy(REPRODUCTIONS / "zoo" / "d4rl_v2_reference.csv", zoo.ASSETS)
-    monkeypatch.setattr(zoo, "FULL_SIZE", 700)
+    files.assets_dir().mkdir(parents=True, exist_ok=True)
+    shutil.copy(REPRODUCTIONS / "zoo" / "d4rl_v2_reference.csv", files.assets_dir())
+    monkeypatch.setattr(files, "FULL_SIZE", 700)
     zoo.select_policies("hopper")
     for level in ("medium", "medium-replay"):
         zoo.generate(f"zoo/hopper-{level}", progress=False)
@@ -364,8 +371,8 @@ def test_the_card_checks_each_level_against_its_target(behavior_run, monkeypatch
 
 def test_a_variant_collects_with_the_policys_std_scaled(behavior_run):
     zoo.select_policies("hopper")
-    recipe = data.load("zoo/hopper-medium", size=1500, progress=False)
-    wider = data.load("zoo/hopper-medium-std2", size=1500, progress=False)
+    recipe = load("zoo/hopper-medium", size=1500)
+    wider = load("zoo/hopper-medium-std2", size=1500)
     assert wider.name == "zoo/hopper-medium-std2" and wider.source == "zoo"
     assert zoo.zoo_path("zoo/hopper-medium-std2", 1500).name == "hopper-medium-std2-1500.hdf5"
     with h5py.File(zoo.zoo_path("zoo/hopper-medium-std2", 1500)) as handle:
@@ -393,9 +400,9 @@ def test_a_variant_from_another_sac_run_takes_that_runs_first_medium_snapshot(be
         for step, value in {10_000: 200.0, 20_000: 900.0, 30_000: 1100.0, 40_000: 1400.0,
                             50_000: 2500.0}.items():
             writer.writerow([step, 0, value, value])
-    assert zoo.zoo_unavailable("zoo/hopper-medium-sac1", 1500) is None
-    recipe = data.load("zoo/hopper-medium", size=1500, progress=False)
-    variant = data.load("zoo/hopper-medium-sac1", size=1500, progress=False)
+    assert zoo.unavailable("zoo/hopper-medium-sac1", 1500) is None
+    recipe = load("zoo/hopper-medium", size=1500)
+    variant = load("zoo/hopper-medium-sac1", size=1500)
     assert zoo.zoo_path("zoo/hopper-medium-sac1", 1500).name == "hopper-medium-sac1-1500.hdf5"
     with h5py.File(zoo.zoo_path("zoo/hopper-medium-sac1", 1500)) as handle:
         assert handle["metadata/sac_seed"][()] == 1
@@ -405,7 +412,7 @@ def test_a_variant_from_another_sac_run_takes_that_runs_first_medium_snapshot(be
     assert not np.array_equal(recipe.actions, variant.actions)  # another policy
     assert "zoo/hopper-medium-sac1" not in zoo.read_manifest().get("datasets", {})
     # what cannot be made says why, in one line
-    assert "--seed 2" in zoo.zoo_unavailable("zoo/hopper-medium-sac2")
+    assert "--seed 2" in zoo.unavailable("zoo/hopper-medium-sac2")
     for bad, message in (("zoo/hopper-expert-sac1", "medium variant only"),
                          ("zoo/hopper-medium-sac0", "the recipe's own SAC run")):
         with pytest.raises(zoo.DatasetError, match=message):
@@ -418,3 +425,39 @@ def test_record_refuses_a_variant(variant, capsys):
 
     assert main(["datasets", "generate", variant, "--record", "--quiet"]) == 2
     assert "a variant is not the zoo's recipe" in capsys.readouterr().err
+
+
+
+def imported_modules(path) -> set[str]:
+    """Every module an import statement of ``path`` names, at the top or inside a function."""
+    import ast
+
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names |= {node.module} | {f"{node.module}.{alias.name}" for alias in node.names}
+    return names
+
+
+def test_imports_run_down_only_data_below_the_trainer_below_generation():
+    """`spot.data` reads datasets and imports nothing above it; the trainer reads them and
+    never imports the generation package, which imports the trainer to train its SAC runs.
+    Imports inside functions count: they hid the cycle this layering removed."""
+    from pathlib import Path
+
+    import spot
+
+    root = Path(spot.__file__).parent
+    above_data = ("spot.zoo", "spot.train", "spot.sac", "spot.online", "spot.evaluate",
+                  "spot.runs", "spot.agent", "spot.behavior")
+
+    def upward(path, above):
+        return sorted(m for m in imported_modules(path)
+                      if any(m == a or m.startswith(f"{a}.") for a in above))
+
+    for path in sorted((root / "data").glob("*.py")):
+        assert upward(path, above_data) == [], path.name
+    assert upward(root / "train.py", ("spot.zoo",)) == []
+    assert "spot.train" in upward(root / "zoo" / "locomotion.py", ("spot.train",))

@@ -1,7 +1,7 @@
 """Datasets: every source (D4RL file, Minari dataset, the local zoo) becomes one `Dataset`.
 
     >>> from spot import data
-    >>> dataset = data.load("zoo/hopper-random", size=20000)     # generated and cached
+    >>> dataset = data.load("zoo/hopper-random", size=20000)     # made by spot.zoo.ensure
     >>> dataset = data.load("hopper-medium-replay-v2")           # $D4RL_DATASET_DIR
     >>> dataset = data.load("minari:mujoco/hopper/medium-v0")    # $MINARI_DATASETS_PATH
     >>> data.normalized_score(dataset, [1500.0])
@@ -46,18 +46,18 @@ from spot.data.minari import (
 )
 from spot.data.minari import max_episode_steps_of as minari_max_episode_steps
 from spot.data.scores import D4RL_REF_SCORES, normalized_score
-from spot.data.zoo import content_checksum, ensure_zoo, zoo_ids
-from spot.envs import ENVS, family_of, recorded_model
+from spot.data.zoo import content_checksum, zoo_file, zoo_ids
+from spot.envs import ENVS, env_of, family_of, recorded_model
 from spot.errors import DatasetError
 
 __all__ = ["Dataset", "data_checksum", "dataset_row", "load", "load_views", "normalized_score",
            "VIEWS"]
 
 
-def _read(source: str, size: int | None, progress: bool):
+def _read(source: str, size: int | None):
     """(rows, metadata, name, path, source kind) for any dataset source string."""
     if source.startswith("zoo/"):
-        path = ensure_zoo(source, size, progress=progress)
+        path = zoo_file(source, size)
         rows, metadata = read_d4rl_hdf5(path)
         return rows, metadata, source, path, "zoo"
     if size is not None:
@@ -91,7 +91,7 @@ def _read(source: str, size: int | None, progress: bool):
     if _MINARI_ID.fullmatch(source):  # mujoco/hopper/medium-v0, D4RL/antmaze/umaze-v1
         directory = minari_root() / source
         if is_minari_dir(directory) or has_old_layout(directory):  # nothing else fits
-            return _read(f"minari:{source}", size, progress)  # find_minari_dir says what it is
+            return _read(f"minari:{source}", size)  # find_minari_dir says what it is
         raise DatasetError(f"{source}: no such file or directory, and no Minari dataset "
                            f"minari:{source} under {minari_root()} (set MINARI_DATASETS_PATH "
                            "or download it with minari)")
@@ -143,26 +143,26 @@ def dataset_row(source: str) -> str:
     return _VERSION_SUFFIX.sub("", name.split("/")[-1])
 
 
-def load(source: str, view: str = "qlearning", size: int | None = None,
-         progress: bool = True) -> Dataset:
+def load(source: str, view: str = "qlearning", size: int | None = None) -> Dataset:
     """Load, validate and view a dataset.
 
     ``source`` is a D4RL HDF5 path or name, a Minari directory or ``minari:<id>`` (``<id>``
     alone where it ends in ``-vN``), or a zoo id
-    ``zoo/<env>-<level>`` (generated on first use; ``size`` picks a smaller variant).
+    ``zoo/<env>-<level>`` (once `spot.zoo.ensure` has made it; ``size`` picks a smaller
+    variant).
     ``view`` is ``qlearning`` (D4RL's ``qlearning_dataset``) or ``transitions``.
     """
-    return load_views(source, (view,), size, progress)[view]
+    return load_views(source, (view,), size)[view]
 
 
-def load_views(source: str, views: tuple[str, ...] = VIEWS, size: int | None = None,
-               progress: bool = True) -> dict[str, Dataset]:
+def load_views(source: str, views: tuple[str, ...] = VIEWS,
+               size: int | None = None) -> dict[str, Dataset]:
     """`load` for several views of one dataset, read and validated once: {view: Dataset}."""
     for view in views:
         if view not in VIEWS:
             raise DatasetError(f"unknown dataset view {view!r}; choose one of: "
                                f"{', '.join(VIEWS)}")
-    rows, metadata, name, path, kind = _read(source, size, progress)
+    rows, metadata, name, path, kind = _read(source, size)
     env_id = metadata.get("env_id") or env_id_of(metadata)
     if env_id is not None and not isinstance(env_id, str):
         raise DatasetError(f"{path}: its metadata names the env {env_id!r}, expected a string id")
@@ -210,6 +210,7 @@ def load_views(source: str, views: tuple[str, ...] = VIEWS, size: int | None = N
                   "ref_source": ref_source, "timeouts_inferred": "timeouts" not in rows,
                   "unflagged_ends": int(unflagged.sum())},
         env_model=recorded_model(family, kind, env_id),
+        env=env_of(family, name),
     )
     datasets = {}
     for view in views:

@@ -58,6 +58,8 @@ class Dataset:
     rows: int
     metadata: dict = field(default_factory=dict)
     env_model: str | None = None  # the MuJoCo model it was recorded on, if not the env's own
+    # the evaluation env (`spot.envs.env_info`): the family on locomotion, antmaze-<maze>
+    env: str | None = None
 
     def __len__(self) -> int:
         return len(self.observations)

@@ -510,6 +510,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                           "range of the seeds (band), the data's behaviour level (dashed)",
         **across, **support,
         "problems": problems, "other_data": _other_data(frame),
+        "findings": [" ".join(line.split()) for line in spec.findings.get(profile.name, [])],
         "paper_file": spec.paper.get("file"),
         "command": f"spot report {spec.name} --profile {profile.name}"
                    + (f" --members {members}" if members != profile.members else ""),

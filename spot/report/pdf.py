@@ -117,6 +117,9 @@ def write_pdf(path: Path, context: dict, table: pd.DataFrame,
     for figure, caption in figures:
         story += _figure(figure, caption, small)
     story += _across_rows(context, styles, small)
+    if context["findings"]:
+        story += [Spacer(1, 6), Paragraph("What was checked and found", styles["Heading3"])]
+        story += [Paragraph(_inline(f"• {line}"), small) for line in context["findings"]]
     if context["problems"]:
         story += [Spacer(1, 6), Paragraph("Runs that did not finish", styles["Heading3"])]
         story += [Paragraph(_inline(line), small) for line in context["problems"]]

@@ -8,22 +8,22 @@ from pathlib import Path
 
 import pandas as pd
 
-from spot.data import zoo
 from spot.data.scores import D4RL_REF_SCORES
-from spot.data.zoo import (
+from spot.data.zoo import ANTMAZE_LEVELS, LEVELS, assets_dir, read_manifest, split_variant
+from spot.envs import ENVS
+from spot.paths import REPRODUCTIONS
+from spot.zoo.locomotion import (
     EXPERT_MIN_SCORE,
-    LEVELS,
     MEDIUM_BAND,
     REFERENCE_EPISODES,
-    read_manifest,
+    medium_from_other_run,
 )
-from spot.envs import ENVS
 
 
 def _commit() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True, cwd=zoo.ASSETS).stdout.strip()
+                              text=True, check=True, cwd=assets_dir()).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -62,7 +62,7 @@ def _zoo_normalised(stats: dict, refs: dict) -> float | None:
 
 def card_markdown() -> str:
     manifest = read_manifest()
-    d4rl = pd.read_csv(zoo.ASSETS / "d4rl_v2_reference.csv").set_index("dataset")
+    d4rl = pd.read_csv(assets_dir() / "d4rl_v2_reference.csv").set_index("dataset")
     rows = []
     for family in ENVS:
         for level in LEVELS:
@@ -143,10 +143,48 @@ The zoo's own references: {REFERENCE_EPISODES} seeded episodes of a uniform rand
 of the expert snapshot, on the v5 environment.
 
 {pd.DataFrame(references).to_markdown(index=False)}
-{_two_runs(manifest)}{_fidelity_checks(d4rl)}"""
+{_two_runs(manifest)}{_fidelity_checks(d4rl)}{_antmaze(manifest)}"""
 
 
-FIDELITY_REPORTS = zoo.ASSETS.parents[1] / "reports" / "fidelity"
+def _antmaze(manifest: dict) -> str:
+    """The AntMaze datasets: each file's success rates, and the controller's gate."""
+    entry = manifest["envs"].get("antmaze", {})
+    rows = []
+    for level in ANTMAZE_LEVELS:
+        name = f"zoo/antmaze-{level}"
+        stats = manifest["datasets"].get(name)
+        rows.append({"dataset": name, "rows": "not generated yet"} if stats is None else {
+            "dataset": name, "rows": f"{stats['rows']:,}", "episodes": stats["episodes"],
+            "goal rows": f"{stats['terminals']:,}",
+            "episodes reaching the evaluation goal": f"{_fmt(stats.get('normalized_score'))}%",
+            "episodes reaching their commanded goal":
+                f"{_fmt(100 * stats['commanded_success_rate'])}%"
+                if "commanded_success_rate" in stats else "—"})
+    gate = entry.get("gate")
+    controller = entry.get("policies", {}).get("controller")
+    if gate is None:
+        verdict = "No controller has been gated yet (spot datasets select-controller)."
+    else:
+        rates = gate["candidates"][str(gate["chosen"])]
+        measured = ", ".join(f"{maze} {rate:.0%}" for maze, rate in rates.items())
+        verdict = (f"Gate: {gate['rule']}. Best snapshot: step {gate['chosen']:,} of "
+                   f"{gate['steps_trained']:,} ({measured}): "
+                   + (f"passed, shipped as `{controller['file']}`." if gate["passed"] and
+                      controller else "below the gate, nothing shipped; the AntMaze datasets "
+                      "cannot be made until a snapshot passes (train on)."))
+    return f"""
+
+## AntMaze
+
+Made on gymnasium-robotics' AntMaze with D4RL's recipe (waypoint planner and goal-reaching
+ant, action noise 0.2, rewards relabelled against the evaluation goal; docs/datasets.md
+says where its ant differs from D4RL's). {verdict}
+
+{pd.DataFrame(rows).astype(object).fillna("").to_markdown(index=False)}
+"""
+
+
+FIDELITY_REPORTS = REPRODUCTIONS.parent / "reports" / "fidelity"
 
 
 def _fidelity_checks(d4rl: pd.DataFrame) -> str:
@@ -156,7 +194,7 @@ def _fidelity_checks(d4rl: pd.DataFrame) -> str:
     for path in sorted(FIDELITY_REPORTS.glob("*/summary.json")):
         summary = json.loads(path.read_text())
         dataset, stats = summary["check"]["dataset"], summary["data"]
-        recipe_id = zoo.split_variant(dataset)[0]
+        recipe_id = split_variant(dataset)[0]
         reference = d4rl.loc[recipe_id.removeprefix("zoo/") + "-v2"]
         if reference.name not in shown:
             shown.add(reference.name)
@@ -256,7 +294,7 @@ def _two_policy_runs(entry: dict) -> bool:
     the medium one, or not (yet) trained to the expert's step."""
     expert = entry.get("policies", {}).get("expert")
     trained = entry.get("behavior_run", {}).get("steps_trained", 0)
-    return expert is not None and (zoo.medium_from_other_run(entry) or expert["step"] > trained)
+    return expert is not None and (medium_from_other_run(entry) or expert["step"] > trained)
 
 
 def _medium_steps(manifest: dict) -> str:

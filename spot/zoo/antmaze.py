@@ -1,0 +1,337 @@
+"""The AntMaze recipe: D4RL's ``generate_ant_maze_datasets`` on gymnasium-robotics' mazes.
+
+Ids are ``zoo/antmaze-<dataset>`` for D4RL's six (umaze, umaze-diverse, medium-play,
+medium-diverse, large-play, large-diverse). As D4RL made them (specs/data.md section 7.2):
+
+- a **goal-reaching ant** (`spot.antmaze.AntGoal`: SAC on the AntMaze body in open ground,
+  goals in a disk of radius 10, the goal's direction scaled to length 10), trained by the
+  trainer like the locomotion recipe's SAC runs (`train_controller`, snapshots every 10k
+  steps, resumable);
+- a **waypoint planner** over the maze's cells (`WaypointPlanner`: a breadth-first search to
+  the goal's cell; the next cell's centre is the waypoint, the goal itself in its own cell),
+  whose waypoint's direction the ant is fed;
+- the ant's deterministic action plus Gaussian noise of std 0.2, clipped to [-1, 1];
+- episodes of 1000 steps (D4RL's ran 1001) that never end at the goal, a new start and
+  commanded goal each: umaze from cell (1, 1) to (3, 1); play from any free cell to one of
+  D4RL's hand-picked goal cells (medium 3, large 7); diverse from any free cell to any free
+  cell; 1M steps a dataset;
+- rewards and terminals **relabelled against the evaluation goal** (1 where the next
+  position lies within 0.5 m of the evaluation goal cell's centre), so terminals mark goal rows
+  inside episodes and do not end them; ``infos/goal`` holds the commanded goal.
+
+**Quality gate**: a controller snapshot is shipped only if planner plus controller, with the
+collection's noise, reach the goal in at least 80% of the evaluation episodes on every maze
+(D4RL's evaluation start and goal, its time limit); `select_controller` records each maze's
+measured rate in the manifest, shipped or not, and each file records its episodes' success
+rate against their commanded goals.
+
+What differs from D4RL's data (the body, its control rate and noise: `spot.antmaze`) makes
+these files the suite's own benchmark, never D4RL's: reports name them zoo data.
+"""
+from __future__ import annotations
+
+import math
+import shutil
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import h5py
+import mujoco
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from spot.antmaze import GOAL_RADIUS, MAZES, Maze, goal_input, make_antmaze
+from spot.data import zoo as files
+from spot.data.d4rl import write_d4rl_hdf5
+from spot.data.zoo import (
+    RECIPE_VERSION,
+    assets_dir,
+    parse_zoo_id,
+    policy_path,
+    read_manifest,
+    zoo_path,
+)
+from spot.errors import DatasetError
+from spot.zoo.collect import SnapshotPolicy
+from spot.zoo.manifest import dataset_stats, file_sha, record_file, write_manifest
+
+CONTROLLER = "ant-goal"  # the controller's env, and its SAC run's name under the zoo's cache
+EPISODE_STEPS = 1000
+ACTION_NOISE = 0.2
+GATE = 0.8  # success rate on every maze a shipped controller reaches
+GATE_EPISODES = 50
+GATE_CANDIDATES = 5
+COLLECTION_SEED = 3
+
+
+@dataclass(frozen=True)
+class Recipe:
+    maze: str
+    starts: str  # "fixed" (the evaluation's start cell) or "any" free cell
+    goals: str  # "fixed" (the evaluation's goal cell), "play" (D4RL's hand-picked), "any"
+
+
+RECIPES = {
+    "umaze": Recipe("umaze", "fixed", "fixed"),
+    "umaze-diverse": Recipe("umaze", "any", "any"),
+    "medium-play": Recipe("medium", "any", "play"),
+    "medium-diverse": Recipe("medium", "any", "any"),
+    "large-play": Recipe("large", "any", "play"),
+    "large-diverse": Recipe("large", "any", "any"),
+}
+# D4RL's hand-picked goal cells of its play datasets (gymnasium-robotics' _Diverse_G maps).
+PLAY_GOALS = {"medium": ((2, 6), (5, 1), (6, 5)),
+              "large": ((1, 6), (3, 5), (3, 10), (5, 2), (7, 4), (7, 6), (7, 9))}
+
+
+class WaypointPlanner:
+    """Breadth-first search over the maze's free cells (4-neighbours) to a goal's cell."""
+
+    def __init__(self, maze: Maze):
+        self.maze = maze
+        self.free = set(maze.free_cells())
+        self.goal = None
+        self.distance: dict[tuple[int, int], int] = {}
+
+    def reset(self, goal: np.ndarray) -> None:
+        """Plan to ``goal`` (a point of the observation's frame)."""
+        self.goal = np.asarray(goal, dtype=np.float64)
+        target = self.maze.xy_cell(self.goal)
+        if target not in self.free:
+            raise DatasetError(f"{self.maze.name}: goal {self.goal} lies in no free cell")
+        self.distance = {target: 0}
+        queue = deque([target])
+        while queue:
+            cell = queue.popleft()
+            for step in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+                near = (cell[0] + step[0], cell[1] + step[1])
+                if near in self.free and near not in self.distance:
+                    self.distance[near] = self.distance[cell] + 1
+                    queue.append(near)
+
+    def waypoint(self, xy: np.ndarray) -> np.ndarray:
+        """The next cell's centre on a shortest path to the goal's cell; the goal itself from
+        its own cell (or from a point outside every free cell, where nothing better is known)."""
+        cell = self.maze.xy_cell(xy)
+        here = self.distance.get(cell)
+        if not here:
+            return self.goal
+        near = min(((cell[0] + a, cell[1] + b) for a, b in ((1, 0), (-1, 0), (0, 1), (0, -1))),
+                   key=lambda c: self.distance.get(c, math.inf))
+        return self.maze.cell_xy(near)
+
+
+class MazeDriver:
+    """D4RL's data-collection policy: the planner's waypoint fed to the goal-reaching ant."""
+
+    def __init__(self, controller: SnapshotPolicy, maze: Maze, noise: float = ACTION_NOISE):
+        self.controller = controller
+        self.planner = WaypointPlanner(maze)
+        self.noise = noise
+
+    def reset(self, goal: np.ndarray) -> None:
+        self.planner.reset(goal)
+
+    def __call__(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        xy = np.asarray(observation[:2], dtype=np.float64)
+        inputs = np.concatenate([observation[2:], goal_input(xy, self.planner.waypoint(xy))])
+        noise = self.noise * rng.standard_normal(self.controller.info.act_dim)
+        action = self.controller.mode(inputs) + noise
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+def controller_path() -> Path:
+    return policy_path("antmaze", "controller")
+
+
+def _start_and_goal(recipe: Recipe, maze: Maze, rng: np.random.Generator):
+    free = maze.free_cells()
+    start = maze.start if recipe.starts == "fixed" else free[rng.integers(len(free))]
+    goals = {"fixed": [maze.goal], "play": list(PLAY_GOALS.get(recipe.maze, ())),
+             "any": free}[recipe.goals]
+    return start, goals[rng.integers(len(goals))]
+
+
+def collect(level: str, controller: SnapshotPolicy, size: int, seed: int = COLLECTION_SEED,
+            progress: bool = True, description: str = "") -> tuple[dict, dict]:
+    """``size`` rows of D4RL-layout AntMaze data of ``level`` and the episodes' statistics.
+
+    Episode i resets with seed ``seed + i``; starts and goals, and the action noise, draw from
+    ``numpy.random.default_rng(seed)``.
+    """
+    recipe = RECIPES[level]
+    maze = MAZES[recipe.maze]
+    env = make_antmaze(recipe.maze, maze_map=[list(row) for row in maze.layout],
+                       max_episode_steps=EPISODE_STEPS, end_at_goal=False)
+    driver = MazeDriver(controller, maze)
+    rng = np.random.default_rng(seed)
+    keys = ("observations", "next_observations", "actions", "infos/goal", "infos/qpos",
+            "infos/qvel", "timeouts", "reached")
+    columns: dict[str, list] = {key: [] for key in keys}
+    rows, episode = 0, 0
+    data = env.unwrapped.data
+    try:
+        with tqdm(total=size, desc=description, unit="step", disable=not progress,
+                  mininterval=1.0) as bar:
+            while rows < size:
+                start, goal = _start_and_goal(recipe, maze, rng)
+                observation, info = env.reset(seed=seed + episode,
+                                              options={"reset_cell": np.array(start),
+                                                       "goal_cell": np.array(goal)})
+                driver.reset(info["goal"])
+                for step in range(min(EPISODE_STEPS, size - rows)):
+                    action = driver(observation, rng)
+                    qpos, qvel = data.qpos.copy(), data.qvel.copy()
+                    next_observation, _, _, truncated, info = env.step(action)
+                    values = (observation, next_observation, action, info["goal"], qpos, qvel,
+                              step == EPISODE_STEPS - 1, info["success"])
+                    for key, value in zip(keys, values, strict=True):
+                        columns[key].append(value)
+                    observation = next_observation
+                added = min(EPISODE_STEPS, size - rows)
+                bar.update(added)
+                rows += added
+                episode += 1
+    finally:
+        env.close()
+    arrays = {key: np.asarray(value, dtype=bool if key in ("timeouts", "reached")
+                              else np.float32) for key, value in columns.items()}
+    reached = arrays.pop("reached")
+    arrays["rewards"], arrays["terminals"] = relabel(arrays["next_observations"], maze)
+    starts = np.concatenate([[0], np.flatnonzero(arrays["timeouts"]) + 1])
+    complete = [slice(a, b) for a, b in zip(starts[:-1], starts[1:], strict=True)]
+    episodes = {"episodes": len(complete),
+                "commanded_success_rate": float(np.mean([reached[s].any() for s in complete]))
+                if complete else float("nan")}
+    return arrays, episodes
+
+
+def relabel(next_observations: np.ndarray, maze: Maze) -> tuple[np.ndarray, np.ndarray]:
+    """D4RL's relabelling: (rewards, terminals), 1 and True where the next position lies
+    within 0.5 m of the evaluation goal cell's centre, whatever goal the episode was given."""
+    evaluation_goal = maze.cell_xy(maze.goal)
+    near = np.linalg.norm(next_observations[:, :2] - evaluation_goal, axis=1) <= GOAL_RADIUS
+    return near.astype(np.float32), near
+
+
+def _gate_episodes(maze_name: str, controller: SnapshotPolicy, episodes: int,
+                   seed: int) -> float:
+    """Planner plus controller, with the collection's noise, from D4RL's evaluation start to its
+    goal, under its time limit: the fraction of episodes that reach the goal."""
+    env = make_antmaze(maze_name)
+    driver = MazeDriver(controller, MAZES[maze_name])
+    rng = np.random.default_rng(seed)
+    successes = 0
+    try:
+        for episode in range(episodes):
+            observation, info = env.reset(seed=seed + episode)
+            driver.reset(info["goal"])
+            terminated = truncated = False
+            while not (terminated or truncated):
+                observation, _, terminated, truncated, info = env.step(driver(observation, rng))
+            successes += bool(terminated)
+    finally:
+        env.close()
+    return successes / episodes
+
+
+def gate(controller: SnapshotPolicy, episodes: int = GATE_EPISODES, seed: int = 0,
+         mazes: tuple[str, ...] = tuple(MAZES)) -> dict[str, float]:
+    """Each maze's success rate of planner plus ``controller`` (`_gate_episodes`)."""
+    return {maze: _gate_episodes(maze, controller, episodes, seed) for maze in mazes}
+
+
+def train_controller(steps: int | None = None, progress: bool = True, seed: int = 0) -> dict:
+    """Run (or resume, or extend) the goal-reaching ant's SAC run (the locomotion recipe's
+    `train_behavior` on the ``ant-goal`` env: snapshots and stochastic evaluations every 10k
+    steps, a checkpoint at each)."""
+    from spot.zoo.locomotion import train_behavior
+
+    return train_behavior(CONTROLLER, steps, progress, seed)
+
+
+def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CANDIDATES) -> dict:
+    """Gate the controller run's best snapshots (by their 5-episode training return) on every
+    maze and ship the best that passes (at least `GATE` on each maze; the highest lowest rate
+    among those); the manifest records every candidate's rates, shipped or not."""
+    from spot.zoo.locomotion import _behavior_metrics, behavior_run_dir
+
+    rows = _behavior_metrics(CONTROLLER)
+    snapshots = behavior_run_dir(CONTROLLER) / "snapshots"
+    ranked = sorted(rows, key=lambda r: float(r["eval_stochastic_return"]), reverse=True)
+    steps = [int(r["step"]) for r in ranked
+             if (snapshots / f"step_{int(r['step']):08d}.pt").is_file()][:candidates]
+    if not steps:
+        raise DatasetError(f"no controller snapshots in {snapshots} (spot datasets "
+                           f"train-behavior {CONTROLLER})")
+    rates = {step: gate(SnapshotPolicy(snapshots / f"step_{step:08d}.pt", CONTROLLER),
+                        episodes) for step in steps}
+    best = max(rates, key=lambda step: min(rates[step].values()))
+    passed = min(rates[best].values()) >= GATE
+    manifest = read_manifest()
+    entry = manifest["envs"].setdefault("antmaze", {})
+    entry["gate"] = {
+        "rule": f"planner plus controller (action noise {ACTION_NOISE}) from D4RL's evaluation "
+                f"start to its goal, {episodes} episodes a maze, at least {GATE:.0%} on each",
+        "candidates": {str(step): rate for step, rate in rates.items()},
+        "chosen": best, "passed": passed, "steps_trained": int(rows[-1]["step"])}
+    if passed:
+        target = controller_path()
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(snapshots / f"step_{best:08d}.pt", target)
+        entry.setdefault("policies", {})["controller"] = {
+            "file": str(target.relative_to(assets_dir())), "step": best,
+            "sha256": file_sha(target), "gate": rates[best]}
+    write_manifest(manifest)
+    return entry
+
+
+def record(dataset_id: str, progress: bool = False) -> dict:
+    """Record a generated full-size AntMaze file in the manifest, with its episodes' success
+    rate against their commanded goals."""
+    with h5py.File(zoo_path(dataset_id), "r") as handle:
+        commanded = float(handle["metadata/commanded_success_rate"][()])
+    return record_file(dataset_id, extra={"commanded_success_rate": commanded})
+
+
+def unavailable(dataset_id: str, size: int | None = None) -> str | None:
+    if zoo_path(dataset_id, size).is_file() or controller_path().is_file():
+        return None
+    return (f"no AntMaze controller in the zoo yet (spot datasets train-behavior {CONTROLLER}, "
+            f"then spot datasets select-controller)")
+
+
+def generate(dataset_id: str, size: int | None = None, progress: bool = True) -> Path:
+    """Collect zoo AntMaze dataset ``dataset_id`` (``size`` rows; 1M by default)."""
+    _, level = parse_zoo_id(dataset_id)
+    if size is not None and size < 2:
+        raise DatasetError(f"{dataset_id}: size must be at least 2, got {size}")
+    path = controller_path()
+    if not path.is_file():
+        raise DatasetError(f"{dataset_id}: {unavailable(dataset_id, size)}")
+    shipped = read_manifest()["envs"].get("antmaze", {}).get("policies", {}).get("controller", {})
+    recipe = RECIPES[level]
+    arrays, episodes = collect(level, SnapshotPolicy(path, CONTROLLER),
+                               files.FULL_SIZE if size is None else size,
+                               progress=progress, description=dataset_id)
+    stats = dataset_stats(arrays, "antmaze")
+    maze = MAZES[recipe.maze]
+    metadata = {
+        "source": "zoo", "dataset_id": dataset_id, "env_id": maze.gym_id, "level": level,
+        "recipe": f"D4RL's AntMaze recipe v{RECIPE_VERSION}: waypoint planner and "
+                  f"goal-reaching ant, action noise {ACTION_NOISE}, starts {recipe.starts}, "
+                  f"goals {recipe.goals}, rewards relabelled against the evaluation goal",
+        "recipe_version": RECIPE_VERSION, "size": stats["rows"], "seed": COLLECTION_SEED,
+        "evaluation_goal_cell": list(maze.goal), "evaluation_start_cell": list(maze.start),
+        "gymnasium_version": gym.__version__, "mujoco_version": mujoco.__version__,
+        "numpy_version": np.__version__, "torch_version": torch.__version__,
+        "controller_sha256": file_sha(path), "controller_step": shipped.get("step", -1),
+        "behavior_episodes": episodes["episodes"],
+        "commanded_success_rate": episodes["commanded_success_rate"],
+        "behavior_return_mean": stats.get("return_mean", float("nan"))}
+    out = zoo_path(dataset_id, size)
+    write_d4rl_hdf5(out, arrays, metadata)
+    return out

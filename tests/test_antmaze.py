@@ -1,0 +1,306 @@
+"""AntMaze evaluation with D4RL's semantics on gymnasium-robotics' AntMaze (`spot.antmaze`)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnasium_robotics")
+
+from spot.antmaze import GOAL_RADIUS, MAZES, make_antmaze, maze_of  # noqa: E402
+from spot.envs import env_info, env_of, make_env  # noqa: E402
+from spot.errors import SpotError  # noqa: E402
+
+
+@pytest.mark.parametrize("name, maze", [
+    ("antmaze-umaze-v2", "umaze"), ("antmaze-umaze-diverse-v0", "umaze"),
+    ("zoo/antmaze-medium-play", "medium"), ("minari:D4RL/antmaze/large-diverse-v1", "large"),
+    ("Ant_maze_big-maze_noisy_multistart_True_multigoal_False_sparse_fixed.hdf5", "medium"),
+    ("Ant_maze_hardest-maze_noisy_multistart_True_multigoal_True_sparse.hdf5", "large"),
+    ("Ant_maze_u-maze_noisy_multistart_False_multigoal_False_sparse.hdf5", "umaze"),
+    ("antmaze-ultra-play-v0", None)])
+def test_the_maze_of_a_dataset_name(name, maze):
+    assert maze_of(name) == maze
+    assert env_of("antmaze", name) == (f"antmaze-{maze}" if maze else None)
+
+
+def test_an_antmaze_name_without_its_maze_is_refused_in_one_line():
+    with pytest.raises(SpotError, match="does not say its maze") as error:
+        env_info(env_of("antmaze", "antmaze-ultra-play-v0") or "antmaze")
+    assert "\n" not in str(error.value)
+    with pytest.raises(SpotError, match="unknown AntMaze maze 'tiny'"):
+        make_antmaze("tiny")
+
+
+def place(env, xy) -> None:
+    """Put the ant's torso at ``xy`` (the observation's frame), at rest."""
+    inner = env.unwrapped
+    qpos, qvel = inner.data.qpos.copy(), inner.data.qvel.copy()
+    qpos[:2] = np.asarray(xy) + env.origin
+    inner.ant_env.set_state(qpos, np.zeros_like(qvel))
+
+
+@pytest.mark.parametrize("maze", list(MAZES))
+def test_d4rl_observation_start_goal_and_time_limit(maze):
+    env = make_env(f"antmaze-{maze}")
+    spec = MAZES[maze]
+    observation, info = env.reset(seed=3)
+    assert observation.shape == (29,) and env_info(f"antmaze-{maze}").obs_dim == 29
+    # D4RL's layout: the torso's x, y, then qpos[2:15] and qvel[:14]
+    data = env.unwrapped.data
+    np.testing.assert_allclose(observation[2:15], data.qpos[2:15])
+    np.testing.assert_allclose(observation[15:], data.qvel[:14])
+    # the origin at the start cell's centre; gymnasium-robotics' start noise is +-1 m
+    assert np.all(np.abs(observation[:2]) <= 1.0)
+    rows = spec.goal[0] - spec.start[0]
+    cols = spec.goal[1] - spec.start[1]
+    np.testing.assert_allclose(info["goal"], [4.0 * cols, -4.0 * rows], atol=1.0)
+    steps, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
+        observation, reward, terminated, truncated, info = env.step(np.zeros(8))
+        steps += 1
+    assert (steps, terminated, reward) == (spec.max_episode_steps, False, 0.0)
+    env.close()
+
+
+def test_the_episode_ends_at_the_goal_within_d4rls_half_metre():
+    env = make_antmaze("umaze")
+    env.reset(seed=0)
+    goal = env.goal()
+    place(env, goal + [0.6, 0.0])  # outside the radius
+    _, reward, terminated, _, info = env.step(np.zeros(8))
+    assert (reward, terminated, info["success"]) == (0.0, False, False)
+    place(env, goal + [0.47, 0.0])  # inside D4RL's 0.5, outside gymnasium-robotics' 0.45
+    _, reward, terminated, _, info = env.step(np.zeros(8))
+    assert info["distance"] <= GOAL_RADIUS
+    assert (reward, terminated, info["success"]) == (1.0, True, True)
+    env.close()
+
+
+def test_the_evaluator_scores_antmaze_episodes_as_success_or_failure():
+    from spot.evaluate import Evaluator
+
+    evaluator = Evaluator("antmaze-umaze", episodes=2, seeds=[0])
+    returns = evaluator(lambda observations: np.zeros((*observations.shape[:-1], 8)))
+    assert returns.shape == (1, 2) and set(np.unique(returns)) <= {0.0, 1.0}
+    evaluator.close()
+
+
+# The AntMaze recipe (spot.zoo.antmaze)
+
+def test_cells_and_points_agree_with_gymnasium_robotics():
+    for name, maze in MAZES.items():
+        env = make_antmaze(name)
+        inner = env.unwrapped.maze
+        for cell in maze.free_cells():
+            xy = inner.cell_rowcol_to_xy(np.array(cell)) - env.origin
+            np.testing.assert_allclose(maze.cell_xy(cell), xy)
+            assert maze.xy_cell(xy + [1.9, -1.9]) == cell  # anywhere inside the cell
+        env.close()
+
+
+def test_the_planner_leads_round_the_umaze_wall_to_the_goal():
+    from spot.zoo.antmaze import WaypointPlanner
+
+    maze = MAZES["umaze"]
+    planner = WaypointPlanner(maze)
+    goal = maze.cell_xy(maze.goal) + [0.3, -0.2]
+    planner.reset(goal)
+    cell, path = maze.start, [maze.start]
+    while cell != maze.goal:
+        cell = maze.xy_cell(planner.waypoint(maze.cell_xy(cell)))
+        path.append(cell)
+    assert path == [(1, 1), (1, 2), (1, 3), (2, 3), (3, 3), (3, 2), (3, 1)]
+    np.testing.assert_array_equal(planner.waypoint(maze.cell_xy(maze.goal)), goal)
+    with pytest.raises(Exception, match="lies in no free cell"):
+        planner.reset(maze.cell_xy((2, 1)))  # a wall
+
+
+def test_rewards_and_terminals_are_relabelled_against_the_evaluation_goal():
+    from spot.zoo.antmaze import relabel
+
+    maze = MAZES["medium"]
+    goal = maze.cell_xy(maze.goal)
+    next_observations = np.zeros((4, 29), dtype=np.float32)
+    next_observations[:, :2] = [goal + [0.49, 0.0], goal + [0.0, -0.51], [0.0, 0.0], goal]
+    rewards, terminals = relabel(next_observations, maze)
+    assert terminals.tolist() == [True, False, False, True]
+    assert rewards.tolist() == [1.0, 0.0, 0.0, 1.0]
+
+
+@pytest.fixture
+def controller(tmp_path, monkeypatch):
+    """An untrained goal-reaching ant shipped as the zoo's AntMaze controller."""
+    import torch
+
+    from spot.sac import TanhGaussianActor
+    from spot.zoo import antmaze as recipe
+
+    monkeypatch.setenv("SPOT_ZOO_ASSETS", str(tmp_path / "assets"))
+    torch.manual_seed(0)
+    path = recipe.controller_path()
+    path.parent.mkdir(parents=True)
+    torch.save(TanhGaussianActor(1, 29, 8, 1.0).state_dict(), path)
+    return path
+
+
+def test_a_generated_antmaze_file_is_d4rls_layout_and_recipe(controller):
+    import h5py
+
+    from spot import data, zoo
+    from spot.zoo.antmaze import PLAY_GOALS
+
+    assert zoo.unavailable("zoo/antmaze-medium-play", 2500) is None
+    zoo.ensure("zoo/antmaze-medium-play", 2500, progress=False)
+    dataset = data.load("zoo/antmaze-medium-play", size=2500, view="transitions")
+    assert (dataset.family, dataset.env, dataset.obs_dim, dataset.act_dim) == (
+        "antmaze", "antmaze-medium", 29, 8)
+    assert dataset.source == "zoo" and (dataset.ref_min_score, dataset.ref_max_score) == (0, 1)
+    with h5py.File(dataset.path) as handle:
+        timeouts = handle["timeouts"][()]
+        goals = handle["infos/goal"][()]
+        assert handle["infos/qpos"].shape == (2500, 15) and handle["infos/qvel"].shape == (
+            2500, 14)
+        np.testing.assert_allclose(handle["observations"][:, 2:15], handle["infos/qpos"][:, 2:],
+                                   atol=1e-6)
+        assert handle["metadata/env_id"][()] == b"AntMaze_Medium-v5"
+    assert np.flatnonzero(timeouts).tolist() == [999, 1999]  # 1000-step episodes
+    # play: every commanded goal within 1 m (gymnasium-robotics' noise) of a hand-picked cell
+    maze = MAZES["medium"]
+    centres = np.array([maze.cell_xy(cell) for cell in PLAY_GOALS["medium"]])
+    nearest = np.abs(goals[:, None, :] - centres[None]).max(axis=2).min(axis=1)
+    assert nearest.max() <= 1.0
+    # the qlearning view drops each timeout row and the last row, as D4RL's
+    assert len(data.load("zoo/antmaze-medium-play", size=2500)) == 2500 - 2 - 1
+
+
+def test_the_gate_refuses_a_controller_that_does_not_reach_the_goals(controller, tmp_path,
+                                                                      monkeypatch):
+    import csv
+    import shutil
+
+    from spot.data.zoo import read_manifest
+    from spot.zoo import antmaze as recipe
+    from spot.zoo.locomotion import behavior_run_dir
+
+    monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / "cache"))
+    snapshots = behavior_run_dir("ant-goal") / "snapshots"
+    snapshots.mkdir(parents=True)
+    with open(snapshots.parent / "metrics.csv", "w") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["step", "member", "eval_return", "eval_stochastic_return"])
+        for step in (10_000, 20_000):
+            shutil.copy(controller, snapshots / f"step_{step:08d}.pt")
+            writer.writerow([step, 0, step / 1000, step / 1000])
+    controller.unlink()
+    assert "no AntMaze controller" in recipe.unavailable("zoo/antmaze-umaze")
+    entry = recipe.select_controller(episodes=1, candidates=2)
+    assert entry["gate"]["passed"] is False and not controller.exists()
+    assert set(entry["gate"]["candidates"]) == {"10000", "20000"}
+    assert entry["gate"]["candidates"]["20000"] == {"umaze": 0.0, "medium": 0.0, "large": 0.0}
+    assert read_manifest()["envs"]["antmaze"]["gate"]["passed"] is False
+
+
+def test_spot_trains_and_fine_tunes_on_zoo_antmaze_with_the_authors_settings(
+        controller, tmp_path, monkeypatch):
+    import json
+
+    from spot.cli import main
+
+    monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / "cache"))
+    run = tmp_path / "offline"
+    assert main(["train", "--algo", "spot", "--dataset", "zoo/antmaze-large-play", "--size",
+                 "1500", "--steps", "20", "--eval-every", "20", "--eval-episodes", "1",
+                 "--set", "behavior_steps=10", "--out", str(run), "--quiet"]) == 0
+    config = json.loads((run / "config.json").read_text())["agent"]
+    assert {key: config[key] for key in ("lam", "reward_shift", "actor_lr", "actor_dropout",
+                                         "actor_init_w", "critic_init_w", "normalize_states",
+                                         "discount")} == {
+        "lam": 0.025, "reward_shift": -1.0, "actor_lr": 1e-4, "actor_dropout": 0.0,
+        "actor_init_w": 1e-3, "critic_init_w": 3e-3, "normalize_states": False,
+        "discount": 0.99}
+    result = json.loads((run / "result.json").read_text())
+    assert result["env"] == "AntMaze_Large-v5" and result["normalized_score"] in (0.0, 100.0)
+    online = tmp_path / "online"
+    assert main(["finetune", "--from", str(run), "--steps", "20", "--eval-every", "20",
+                 "--eval-episodes", "1", "--out", str(online), "--quiet"]) == 0
+    assert json.loads((online / "config.json").read_text())["agent"]["discount"] == 0.995
+
+
+def test_the_goal_reaching_ants_sac_run_resumes_as_if_never_stopped(tmp_path):
+    """The controller trains online through the trainer; a run stopped mid-episode resumes
+    with the episode's goal (`AntGoal.episode_state`) and logs what an unbroken run logs."""
+    from spot.train import TrainConfig, Trainer, resolve_config
+
+    config = resolve_config(TrainConfig(
+        algo="sac", env="ant-goal", online=True, steps=800, random_steps=200, eval_every=400,
+        eval_episodes=1, eval_stochastic=True, checkpoint_every=200, log_every=200),
+        {"hidden": [32, 32], "batch_size": 64})
+    Trainer(config, tmp_path / "whole", progress=False).fit()
+    assert Trainer(config, tmp_path / "paused", progress=False, stop_at=400).fit()[
+        "status"] == "paused"
+    Trainer(config, tmp_path / "paused", progress=False).fit()
+    whole = (tmp_path / "whole" / "metrics.csv").read_text()
+    assert (tmp_path / "paused" / "metrics.csv").read_text() == whole
+    assert "eval_stochastic_return" in whole.splitlines()[0]
+
+
+@pytest.mark.parametrize("env", ["ant-goal", "antmaze-umaze"])
+def test_an_online_feeds_checkpoint_keeps_the_episodes_goal(env):
+    import torch
+
+    from spot.normalization import StateNormalizer
+    from spot.online import EnvironmentFeed, ReplayBuffer
+
+    def feed():
+        buffer = ReplayBuffer(1, 200, 29, 8, torch.device("cpu"))
+        identity = StateNormalizer.from_observations(np.zeros((1, 29), np.float32),
+                                                     enabled=False)
+        return EnvironmentFeed(env, [0], buffer, identity)
+
+    actions = np.random.default_rng(0).uniform(-1, 1, (40, 1, 8)).astype(np.float32)
+    first = feed()
+    for action in actions[:20]:
+        first.step(action)
+    wrapper = first.envs[0]
+    if env == "ant-goal":  # as if a goal had been reached and another drawn
+        wrapper.goal = wrapper.goal + 3.0
+    else:  # a goal under the ant: the next step ends the episode with reward 1
+        wrapper.unwrapped.goal = wrapper.unwrapped.data.qpos[:2].copy()
+    state = first.state_dict()
+    expected = []
+    for action in actions[20:]:
+        first.step(action)
+        expected.append(first.observations.copy())
+    rows = first.buffer.rows(0, 40)
+    assert env == "ant-goal" or rows["terminals"][20] == rows["rewards"][20] == 1.0
+    second = feed()
+    second.load_state_dict(state)
+    for action, observation in zip(actions[20:], expected, strict=True):
+        second.step(action)
+        np.testing.assert_array_equal(second.observations, observation)
+    for key, value in second.buffer.rows(0, 20).items():
+        np.testing.assert_array_equal(value, rows[key][20:], err_msg=key)
+
+
+def test_an_antmaze_file_is_recorded_verified_and_on_the_card(controller, tmp_path,
+                                                               monkeypatch):
+    import shutil
+
+    import spot.data.zoo as files
+    from spot import zoo
+    from spot.paths import REPRODUCTIONS
+    from spot.zoo.card import card_markdown
+    from spot.zoo.manifest import verify
+
+    monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(files, "FULL_SIZE", 1200)
+    shutil.copy(REPRODUCTIONS / "zoo" / "d4rl_v2_reference.csv", files.assets_dir())
+    zoo.generate("zoo/antmaze-umaze", progress=False)
+    entry = zoo.record("zoo/antmaze-umaze")
+    assert entry["rows"] == 1200 and entry["episodes"] == 1 and entry["timeouts"] == 1
+    assert entry["normalized_score"] in (0.0, 100.0) and 0.0 <= entry[
+        "commanded_success_rate"] <= 1.0
+    assert verify() == []
+    card = card_markdown()
+    assert "## AntMaze" in card and "| zoo/antmaze-umaze " in card
+    assert "No controller has been gated yet" in card
