@@ -72,13 +72,13 @@ def family_of(name: str) -> str | None:
     return None
 
 
-def env_of(family: str | None, name: str) -> str | None:
-    """The evaluation env (a key of `env_info`) of a dataset of ``family`` named ``name``: the
-    family itself for locomotion, ``antmaze-<maze>`` for AntMaze (None when the name does not
-    say which maze)."""
+def env_of(family: str | None, name: str, env_id: str | None = None) -> str | None:
+    """The evaluation env (a key of `env_info`) of a dataset of ``family`` named ``name``,
+    recorded on ``env_id`` if its metadata says: the family itself for locomotion,
+    ``antmaze-<maze>`` for AntMaze (None when neither says which maze)."""
     if family != "antmaze":
         return family
-    maze = antmaze.maze_of(name)
+    maze = antmaze.maze_of(name) or (antmaze.maze_of(env_id) if env_id else None)
     return f"antmaze-{maze}" if maze else None
 
 

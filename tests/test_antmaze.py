@@ -23,6 +23,13 @@ def test_the_maze_of_a_dataset_name(name, maze):
     assert env_of("antmaze", name) == (f"antmaze-{maze}" if maze else None)
 
 
+@pytest.mark.parametrize("env_id, maze", [
+    ("AntMaze_UMaze-v4", "umaze"), ("AntMaze_Medium_Diverse_GR-v4", "medium"),
+    ("AntMaze_Large-v5", "large")])
+def test_the_maze_of_a_recorded_env_where_the_name_does_not_say(env_id, maze):
+    assert env_of("antmaze", "minari:my-antmaze-v0", env_id) == f"antmaze-{maze}"
+
+
 def test_an_antmaze_name_without_its_maze_is_refused_in_one_line():
     with pytest.raises(SpotError, match="does not say its maze") as error:
         env_info(env_of("antmaze", "antmaze-ultra-play-v0") or "antmaze")

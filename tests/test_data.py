@@ -398,6 +398,7 @@ def test_minari_antmaze_dict_observations(tmp_path):
                                   env_id="AntMaze_UMaze-v4", act_dim=8)
     dataset = data.load(str(directory), view="transitions")
     assert dataset.family == "antmaze" and dataset.obs_dim == 29
+    assert dataset.env == "antmaze-umaze"  # evaluated on the UMaze (spot.antmaze)
     assert dataset.observations.dtype == np.float32
     first = episodes[0]["observations"]
     np.testing.assert_allclose(dataset.observations[0, :2], first["achieved_goal"][0], rtol=1e-6)
@@ -623,6 +624,11 @@ def test_antmaze_style_file_float64_float_terminals_no_next_obs(tmp_path, monkey
     for key, value in expected.items():
         np.testing.assert_array_equal(getattr(dataset, key), value.astype(np.float32))
     assert dataset.observations.dtype == np.float32 and dataset.family == "antmaze"
+    assert dataset.env == "antmaze-umaze"
+    # D4RL's own file name says its maze too
+    big = tmp_path / V2_FILES["antmaze-medium-play-v2"]
+    write_d4rl_file(big, rows)
+    assert data.load(str(big)).env == "antmaze-medium"
     assert (dataset.ref_min_score, dataset.ref_max_score) == (0.0, 1.0)
     transitions = data.load(str(tmp_path / file_name), view="transitions")
     assert transitions.name == "antmaze-umaze-v2"

@@ -210,7 +210,7 @@ def load_views(source: str, views: tuple[str, ...] = VIEWS,
                   "ref_source": ref_source, "timeouts_inferred": "timeouts" not in rows,
                   "unflagged_ends": int(unflagged.sum())},
         env_model=recorded_model(family, kind, env_id),
-        env=env_of(family, name),
+        env=env_of(family, name, env_id),
     )
     datasets = {}
     for view in views:
