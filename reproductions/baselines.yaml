@@ -62,3 +62,37 @@ profiles:
     seeds: [0, 1, 2, 3, 4]
     eval_every: 5000
     eval_episodes: 10
+# What was checked about the quick profile's runs that land far from the data's level or from
+# the methods' published levels on D4RL's files, and what was found (the report's section).
+findings:
+  quick:
+    - >
+      50k gradient steps are 5% of the published protocol (1M), so no score here is a
+      published level; on hopper-medium (data 46.1) BC, TD3+BC, SPOT and EMaQ end within 5 of
+      the data, below D4RL's hopper-medium-v2 levels (BC 52.9, TD3+BC 59.3, SPOT 86.0, BCQ
+      59.5, PLAS 55.0). For SPOT the released lambda (0.1, tuned on D4RL's file) is also too
+      weak on the zoo's file: `reports/spot_lambda/quick/` has lambda 1.0 at 55.2 ± 7.2
+      against the released 39.9 ± 13.4 (100k steps).
+    - >
+      BC on halfcheetah-medium-replay (2.3 against the data's 17.5; D4RL's BC 36.6): the
+      cheetah stands still at every evaluation while the loss has settled. The zoo's file is
+      80k rows (D4RL's 202k) whose first quarter is the SAC run's random start (reward per row
+      by quarter -0.24, 1.10, 2.66, 4.06); BC on the file's last 40k rows scored 38.3, on the
+      whole file 2.2 (20k steps, one seed, a script outside the suite): the regression to the
+      mean action over that mixture, not the method (docs/results.md).
+    - >
+      EMaQ on halfcheetah-medium-replay stands still the same way (2.1 at every evaluation, both
+      seeds). Checked on seed 0's checkpoint at 30k steps, 1,000 dataset states from each end
+      of the file: its VAE's 10 samples per state spread by 0.07 (first quarter) and 0.014
+      (last quarter) in action units, against the data's spread of 0.61 and 0.74 across
+      states: the max over 10 near-identical samples is about the VAE's mode, so EMaQ acts
+      much as a cloner of that mode would, and BC fails on this mixture (above). On the
+      random start's states its actions are small (mean |a| 0.21 against the data's 0.53).
+      Not checked yet: whether the prior unclipped (BCQ's clip to [-0.5, 0.5] is kept
+      here), more samples, or the paper profile's 1e5 behaviour steps (20k here) widen it.
+    - >
+      TD3+BC on halfcheetah-medium-replay ends at 45.9 and 14.9: the evaluations of seed 1
+      spread by 19.4 over their 10 episodes (some episodes go nowhere), and
+      `reports/spot_td3bc/quick/` has it at 34.6 ± 10.4 after 100k steps (D4RL's 44.6):
+      unstable on this file at this length, not a divergence (its Q estimate climbs
+      smoothly to 146).
