@@ -257,13 +257,11 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
     """Gate the controller run's best snapshots (by their 5-episode training return) on every
     maze and ship the best that passes (at least `GATE` on each maze; the highest lowest rate
     among those); the manifest records every candidate's rates, shipped or not."""
-    from spot.zoo.locomotion import _behavior_metrics, behavior_run_dir
+    from spot.zoo.locomotion import _behavior_metrics, behavior_run_dir, best_snapshots
 
     rows = _behavior_metrics(CONTROLLER)
     snapshots = behavior_run_dir(CONTROLLER) / "snapshots"
-    ranked = sorted(rows, key=lambda r: float(r["eval_stochastic_return"]), reverse=True)
-    steps = [int(r["step"]) for r in ranked
-             if (snapshots / f"step_{int(r['step']):08d}.pt").is_file()][:candidates]
+    steps = best_snapshots(rows, snapshots, candidates)
     if not steps:
         raise DatasetError(f"no controller snapshots in {snapshots} (spot datasets "
                            f"train-behavior {CONTROLLER})")

@@ -390,10 +390,16 @@ def _forget_dataset(manifest: dict, dataset_id: str) -> None:
     zoo_path(dataset_id).unlink(missing_ok=True)
 
 
-def _choose_expert(family: str, rows: list[dict], snapshots: Path) -> dict:
+def best_snapshots(rows: list[dict], snapshots: Path, count: int) -> list[int]:
+    """The steps of the ``count`` snapshots on disk with the best 5-episode stochastic return
+    in a behaviour run's metrics ``rows``, best first."""
     ranked = sorted(rows, key=lambda r: float(r["eval_stochastic_return"]), reverse=True)
-    candidates = [int(r["step"]) for r in ranked
-                  if (snapshots / f"step_{int(r['step']):08d}.pt").is_file()][:EXPERT_CANDIDATES]
+    return [int(r["step"]) for r in ranked
+            if (snapshots / f"step_{int(r['step']):08d}.pt").is_file()][:count]
+
+
+def _choose_expert(family: str, rows: list[dict], snapshots: Path) -> dict:
+    candidates = best_snapshots(rows, snapshots, EXPERT_CANDIDATES)
     if not candidates:
         return {"step": None, "normalized_score": None,
                 "verdict": f"not shipped: no snapshots in {snapshots}"}
