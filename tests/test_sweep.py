@@ -191,6 +191,30 @@ def test_table7_spec_expands_every_profile():
     assert ("halfcheetah-medium-expert", 1.0) in lams and ("hopper-medium", 0.1) in lams
 
 
+def test_each_tox_reproduce_env_runs_its_specs_quick_profile_with_the_extras_it_needs():
+    """CI runs the smoke profiles with `spot reproduce` in its own venv, not through tox (a tox
+    env reinstalls torch): this is what keeps `tox -e reproduce-<name>` the same command."""
+    import configparser
+
+    root = Path(__file__).resolve().parents[1]
+    tox = configparser.ConfigParser(interpolation=None)
+    tox.read(root / "tox.ini")
+    envs = {section.removeprefix("testenv:reproduce-"): tox[section]
+            for section in tox.sections() if section.startswith("testenv:reproduce-")}
+    specs = {p.stem for p in (root / "reproductions").glob("*.yaml")}
+    assert {"table7", "baselines", "table8", "table9", "figure3", "figure7"} <= set(envs)
+    for name, env in envs.items():
+        assert name in specs, f"tox env reproduce-{name} has no reproductions/{name}.yaml"
+        assert env["commands"] == f"spot reproduce {name} --profile quick {{posargs}}", name
+        assert "SPOT_RUNS_DIR" in env["pass_env"], name
+        assert "extras" not in env, f"reproduce-{name} must keep [testenv]'s extras"
+        load_spec(name).profile("smoke")
+    assert {"test", "antmaze"} <= {e.strip() for e in tox["testenv"]["extras"].split(",")}
+    ci = (root / ".ci" / "run").read_text()
+    for name in ("table7", "baselines", "table8", "table9", "figure3", "figure7"):
+        assert re.search(rf"^spot reproduce {name} --profile smoke\b", ci, re.M), name
+
+
 def test_table7_paper_profile_evaluates_antmaze_as_the_authors_code(tmp_path, monkeypatch):
     monkeypatch.setenv("SPOT_RUNS_DIR", str(tmp_path / "runs"))
     spec = load_spec("table7")

@@ -299,7 +299,9 @@ def build_measurement_report(spec: MeasurementSpec, profile_name: str, device: s
                 for m in spec.methods if m.config]
     context = {"title": spec.title, "description": spec.description.strip(),
                "provenance": provenance(spec, profile_name, device, found),
-               "note": NOTES[spec.kind], "table": table.to_markdown(), "figure": figure,
+               "note": NOTES[spec.kind], "figure": figure,
+               # the cells are formatted already: tabulate would turn "0.70" back into 0.7
+               "table": table.to_markdown(disable_numparse=True),
                "caption": caption, "missing": missing, "settings": settings,
                "command": command, "paper_file": spec.paper.get("file")}
     atomic_write_text(out / "report.md",
