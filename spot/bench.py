@@ -26,7 +26,7 @@ from spot.behavior import BehaviorConfig, make_behavior_model
 from spot.config import PRECISIONS, config_from_dict
 from spot.envs import env_info, make_env
 from spot.errors import SpotError
-from spot.machine import LOADED_COMMIT, processor
+from spot.machine import timing_context
 from spot.nets import adam
 from spot.train import Trainer, autocast, update_context
 
@@ -116,11 +116,9 @@ def time_steps(setup: StepSetup, steps: int, warmup: int = 50,
 
 
 def _context(device: str) -> dict:
-    return {"device": device, "threads": torch.get_num_threads(), "torch": torch.__version__,
-            "machine": processor() or platform.machine(),
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "cuda": torch.cuda.get_device_name() if torch.cuda.is_available()
-            and device.startswith("cuda") else None, "commit": LOADED_COMMIT}
+    context = timing_context(device)
+    context["machine"] = context.pop("processor") or platform.machine()
+    return context
 
 
 def train_step(algo: str, env: str = "halfcheetah", members: int = 1, steps: int = 1000,

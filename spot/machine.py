@@ -42,6 +42,17 @@ def machine() -> dict:
             "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None}
 
 
+def timing_context(device: str) -> dict:
+    """What a timing depends on: the device, torch's threads and build, the CPU and the kernels
+    torch picked for it, the GPU, and the code's commit (`spot bench`, measurement specs)."""
+    import torch
+
+    return {"device": device, "threads": torch.get_num_threads(), "torch": torch.__version__,
+            "processor": processor(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cuda": torch.cuda.get_device_name(device) if device.startswith("cuda") else None,
+            "commit": LOADED_COMMIT}
+
+
 def cpu_label(machine: dict) -> str | None:
     """A recorded machine's CPU as "model (capability)", None when it was not recorded."""
     if not machine.get("processor"):

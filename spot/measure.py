@@ -242,16 +242,11 @@ def bf16_hardware(device: str) -> str | None:
 
 
 def _context(device: str) -> dict:
-    import torch
+    from spot.machine import timing_context
 
-    from spot.machine import LOADED_COMMIT, processor
-
-    return {"device": device, "threads": torch.get_num_threads(), "torch": torch.__version__,
-            "processor": processor(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "cuda": torch.cuda.get_device_name(device) if device.startswith("cuda") else None,
-            "commit": LOADED_COMMIT, "cores": os.cpu_count(),
-            "load_before": round(os.getloadavg()[0], 2),
-            "measured_at": datetime.now(UTC).isoformat(timespec="seconds")}
+    return timing_context(device) | {
+        "cores": os.cpu_count(), "load_before": round(os.getloadavg()[0], 2),
+        "measured_at": datetime.now(UTC).isoformat(timespec="seconds")}
 
 
 MACHINE_KEYS = ("processor", "cpu_capability", "cuda", "threads", "torch")
