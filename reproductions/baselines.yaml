@@ -91,6 +91,12 @@ findings:
       Not checked yet: whether the prior unclipped (BCQ's clip to [-0.5, 0.5] is kept
       here), more samples, or the paper profile's 1e5 behaviour steps (20k here) widen it.
     - >
+      BCQ on halfcheetah-medium-replay ends at 38.0 and 40.9 (39.4 ± 1.5), beside the paper's
+      40.0 ± 1.6 for BCQ at the same Phi (0.05) on D4RL's file after 1M steps (Table 8). Both
+      seeds stood still (about 2.2) until 25k and 10k steps, then climbed within 10k steps, so
+      their last-10 means (21.5 ± 6.4) carry that start. Each trained in three sittings, killed
+      and resumed from its checkpoints (`segments.json` in each run).
+    - >
       TD3+BC on halfcheetah-medium-replay ends at 45.9 and 14.9: the evaluations of seed 1
       spread by 19.4 over their 10 episodes (some episodes go nowhere), and
       `reports/spot_td3bc/quick/` has it at 34.6 ± 10.4 after 100k steps (D4RL's 44.6):
