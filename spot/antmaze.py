@@ -200,6 +200,12 @@ def make_antmaze(maze: str, maze_map: list[list] | None = None,
 # length 10 (the planner feeds it the next waypoint's direction so scaled).
 GOAL_DISK = 10.0
 GOAL_INPUT_LENGTH = 10.0
+# The weight of the progress toward the goal against Ant-v5's healthy reward (1 a step). At 1,
+# as Ant-v5 weighs its forward reward, the first run learned to stand: at 160k and 210k SAC
+# steps its deterministic policy reached no goal in 3 episodes of 1000 steps and no UMaze goal
+# in 5 episodes. Minari's goal-reaching ant weighs progress by 10 (its training script's
+# forward_reward_scale).
+PROGRESS_SCALE = 10.0
 
 
 def goal_input(xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -213,7 +219,8 @@ class AntGoal(gym.Wrapper):
     """Ant-v5 (the AntMaze ant's body, contact forces not observed) reaching goals.
 
     Observation: the ant's 27 values, then `goal_input` (29). Reward: the progress toward the
-    goal per second, plus Ant-v5's own healthy reward, control and contact costs; Ant-v5 ends
+    goal per second times `PROGRESS_SCALE`, plus Ant-v5's own healthy reward, control and
+    contact costs; Ant-v5 ends
     an episode when the ant is unhealthy, the time limit (1000) otherwise. A goal reached
     (within 0.5 m) is replaced by a new one in the disk around the ant, so one episode
     teaches many headings.
@@ -251,8 +258,9 @@ class AntGoal(gym.Wrapper):
         before = float(np.linalg.norm(self.goal - self._xy()))
         observation, _, terminated, truncated, info = self.env.step(action)
         after = float(np.linalg.norm(self.goal - self._xy()))
-        reward = ((before - after) / self.env.unwrapped.dt + info["reward_survive"]
-                  + info["reward_ctrl"] + info["reward_contact"])
+        progress = (before - after) / self.env.unwrapped.dt
+        reward = (PROGRESS_SCALE * progress + info["reward_survive"] + info["reward_ctrl"]
+                  + info["reward_contact"])
         info = {**info, "goal_distance": after, "goals_reached": 0}
         if after <= GOAL_RADIUS:
             info["goals_reached"] = 1

@@ -92,6 +92,28 @@ def test_the_evaluator_scores_antmaze_episodes_as_success_or_failure():
     evaluator.close()
 
 
+def test_the_goal_reaching_ant_is_paid_for_progress_toward_its_goal():
+    """Reward = 10 x the metres per second gained on the goal + Ant-v5's healthy reward and
+    costs; the observation ends with the goal's direction scaled to length 10."""
+    from spot.antmaze import PROGRESS_SCALE, make_ant_goal
+
+    env = make_ant_goal()
+    observation, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        xy = env.unwrapped.data.qpos[:2].copy()
+        before = np.linalg.norm(env.goal - xy)
+        goal = env.goal.copy()
+        np.testing.assert_allclose(observation[27:], (goal - xy) * 10 / before)
+        observation, reward, _, _, info = env.step(rng.uniform(-1, 1, 8))
+        after = np.linalg.norm(goal - env.unwrapped.data.qpos[:2])
+        assert info["goal_distance"] == pytest.approx(after)
+        costs = info["reward_survive"] + info["reward_ctrl"] + info["reward_contact"]
+        assert reward == pytest.approx(PROGRESS_SCALE * (before - after) / 0.05 + costs)
+    assert PROGRESS_SCALE == 10.0
+    env.close()
+
+
 # The AntMaze recipe (spot.zoo.antmaze)
 
 def test_cells_and_points_agree_with_gymnasium_robotics():
