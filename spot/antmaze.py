@@ -220,10 +220,9 @@ class AntGoal(gym.Wrapper):
 
     Observation: the ant's 27 values, then `goal_input` (29). Reward: the progress toward the
     goal per second times `PROGRESS_SCALE`, plus Ant-v5's own healthy reward, control and
-    contact costs; Ant-v5 ends
-    an episode when the ant is unhealthy, the time limit (1000) otherwise. A goal reached
-    (within 0.5 m) is replaced by a new one in the disk around the ant, so one episode
-    teaches many headings.
+    contact costs; Ant-v5 ends an episode when the ant is unhealthy, the time limit (1000)
+    otherwise. A goal reached (within 0.5 m) is replaced by a new one in the disk around the
+    ant, so one episode teaches many headings.
     """
 
     def __init__(self, env: gym.Env):

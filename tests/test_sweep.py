@@ -211,7 +211,7 @@ def test_each_tox_reproduce_env_runs_its_specs_quick_profile_with_the_extras_it_
         load_spec(name).profile("smoke")
     assert {"test", "antmaze"} <= {e.strip() for e in tox["testenv"]["extras"].split(",")}
     ci = (root / ".ci" / "run").read_text()
-    for name in ("table7", "baselines", "table8", "table9", "figure3", "figure7"):
+    for name in envs:
         assert re.search(rf"^spot reproduce {name} --profile smoke\b", ci, re.M), name
 
 
