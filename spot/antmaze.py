@@ -196,8 +196,8 @@ def make_antmaze(maze: str, maze_map: list[list] | None = None,
 
 # The goal-reaching ant that steers through the mazes when the local AntMaze datasets are
 # collected (`spot.zoo.antmaze`), as D4RL's: trained on open ground with goals drawn in a disk
-# of radius 10 around it, seeing its 27-dimensional state and the goal's direction scaled to
-# length 10 (the planner feeds it the next waypoint's direction so scaled).
+# of radius 10 around it, seeing the goal's direction scaled to length 10 (the planner feeds it
+# the next waypoint's direction so scaled).
 GOAL_DISK = 10.0
 GOAL_INPUT_LENGTH = 10.0
 # The weight of the progress toward the goal against Ant-v5's healthy reward (1 a step). At 1,
@@ -209,16 +209,45 @@ PROGRESS_SCALE = 10.0
 
 
 def goal_input(xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """What the controller sees of its goal: the direction to it, scaled to length 10."""
+    """The direction from ``xy`` to ``goal``, scaled to length 10."""
     offset = np.asarray(goal, dtype=np.float64) - xy
     distance = float(np.linalg.norm(offset))
     return offset * (GOAL_INPUT_LENGTH / distance) if distance > 1e-8 else np.zeros(2)
 
 
+def controller_input(state: np.ndarray, xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """What the goal-reaching ant sees (29 values): its 27-value state (``qpos[2:15]``,
+    ``qvel[:14]``) and `goal_input`, both in its heading frame.
+
+    The torso's yaw is taken out of its orientation (the quaternion left is its tilt, sign
+    fixed to w >= 0) and the horizontal vectors, its velocity and the goal's direction, are
+    turned by minus the yaw; the free joint's angular velocity is already in the torso's
+    frame. On flat ground the dynamics do not change when the ant is turned about the
+    vertical, so neither does this input: one heading learned is every heading learned. (D4RL's
+    and Minari's goal-reaching ants saw the world frame; that does not reach the datasets,
+    which hold the maze env's own observations.)
+    """
+    state = np.asarray(state, dtype=np.float64)
+    w, x, y, z = state[1:5]
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    cos, sin = np.cos(yaw), np.sin(yaw)
+
+    def unturn(v):  # a horizontal world vector in the heading frame
+        return np.array([cos * v[0] + sin * v[1], cos * v[1] - sin * v[0]])
+
+    c, s = np.cos(yaw / 2), np.sin(yaw / 2)  # tilt = (c, 0, 0, -s) * q
+    tilt = np.array([c * w + s * z, c * x + s * y, c * y - s * x, c * z - s * w])
+    if tilt[0] < 0:
+        tilt = -tilt
+    velocity = np.concatenate([unturn(state[13:15]), state[15:16]])
+    return np.concatenate([state[:1], tilt, state[5:13], velocity, state[16:],
+                           unturn(goal_input(xy, goal))])
+
+
 class AntGoal(gym.Wrapper):
     """Ant-v5 (the AntMaze ant's body, contact forces not observed) reaching goals.
 
-    Observation: the ant's 27 values, then `goal_input` (29). Reward: the progress toward the
+    Observation: `controller_input` (29 values). Reward: the progress toward the
     goal per second times `PROGRESS_SCALE`, plus Ant-v5's own healthy reward, control and
     contact costs; Ant-v5 ends an episode when the ant is unhealthy, the time limit (1000)
     otherwise. A goal reached (within 0.5 m) is replaced by a new one in the disk around the
@@ -242,7 +271,7 @@ class AntGoal(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         observation, info = self.env.reset(seed=seed, options=options)  # seeds np_random too
         self._new_goal(self._xy())
-        return np.concatenate([observation, goal_input(self._xy(), self.goal)]), info
+        return controller_input(observation, self._xy(), self.goal), info
 
     def episode_state(self) -> dict:
         """What a checkpoint of online training keeps beyond the simulator: the goal, and the
@@ -264,8 +293,8 @@ class AntGoal(gym.Wrapper):
         if after <= GOAL_RADIUS:
             info["goals_reached"] = 1
             self._new_goal(self._xy())
-        return (np.concatenate([observation, goal_input(self._xy(), self.goal)]), reward,
-                terminated, truncated, info)
+        return (controller_input(observation, self._xy(), self.goal), reward, terminated,
+                truncated, info)
 
 
 def make_ant_goal() -> AntGoal:

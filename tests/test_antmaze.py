@@ -1,6 +1,7 @@
 """AntMaze evaluation with D4RL's semantics on gymnasium-robotics' AntMaze (`spot.antmaze`)."""
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -94,23 +95,75 @@ def test_the_evaluator_scores_antmaze_episodes_as_success_or_failure():
 
 def test_the_goal_reaching_ant_is_paid_for_progress_toward_its_goal():
     """Reward = 10 x the metres per second gained on the goal + Ant-v5's healthy reward and
-    costs; the observation ends with the goal's direction scaled to length 10."""
+    costs; the observation ends with the goal's direction scaled to length 10, in the torso's
+    heading frame."""
     from spot.antmaze import PROGRESS_SCALE, make_ant_goal
 
     env = make_ant_goal()
     observation, _ = env.reset(seed=3)
     rng = np.random.default_rng(0)
     for _ in range(5):
-        xy = env.unwrapped.data.qpos[:2].copy()
+        data = env.unwrapped.data
+        xy = data.qpos[:2].copy()
         before = np.linalg.norm(env.goal - xy)
         goal = env.goal.copy()
-        np.testing.assert_allclose(observation[27:], (goal - xy) * 10 / before)
+        heading = np.zeros(3)  # the torso's x axis, in the world
+        mujoco.mju_rotVecQuat(heading, np.array([1.0, 0.0, 0.0]), data.qpos[3:7])
+        yaw = np.arctan2(heading[1], heading[0])
+        ahead = np.array([np.cos(yaw), np.sin(yaw)])
+        left = np.array([-np.sin(yaw), np.cos(yaw)])
+        np.testing.assert_allclose(observation[27:], [(goal - xy) @ ahead * 10 / before,
+                                                      (goal - xy) @ left * 10 / before])
         observation, reward, _, _, info = env.step(rng.uniform(-1, 1, 8))
         after = np.linalg.norm(goal - env.unwrapped.data.qpos[:2])
         assert info["goal_distance"] == pytest.approx(after)
         costs = info["reward_survive"] + info["reward_ctrl"] + info["reward_contact"]
         assert reward == pytest.approx(PROGRESS_SCALE * (before - after) / 0.05 + costs)
     assert PROGRESS_SCALE == 10.0
+    env.close()
+
+
+
+def test_the_controllers_input_does_not_change_when_the_ant_is_turned_about_the_vertical():
+    """The same ant turned by 2.5 rad (position, goal, orientation and velocity with it) gets
+    the same controller input, and with the same actions stays on the same input for steps:
+    the heading frame holds; and its tilt is a unit quaternion with no yaw left."""
+    from spot.antmaze import controller_input, make_ant_goal
+
+    env = make_ant_goal()
+    env.reset(seed=1)
+    model, data = env.unwrapped.model, env.unwrapped.data
+    rng = np.random.default_rng(0)
+    for _ in range(30):  # a tumbled, moving ant
+        env.step(rng.uniform(-1, 1, 8))
+    qpos, qvel = data.qpos.copy(), data.qvel.copy()
+    goal = qpos[:2] + [3.0, -4.0]
+    angle = 2.5
+    turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    turned_qpos, turned_qvel = qpos.copy(), qvel.copy()
+    turned_qpos[:2] = turn @ qpos[:2]
+    mujoco.mju_mulQuat(turned_qpos[3:7], [np.cos(angle / 2), 0, 0, np.sin(angle / 2)], qpos[3:7])
+    turned_qvel[:2] = turn @ qvel[:2]  # the angular velocity (qvel[3:6]) is the torso's own
+    actions = rng.uniform(-1, 1, (10, 8))
+
+    def inputs(qpos, qvel, goal):
+        data.qpos[:], data.qvel[:] = qpos, qvel
+        mujoco.mj_forward(model, data)
+        seen = []
+        for action in actions:
+            seen.append(controller_input(np.concatenate([data.qpos[2:], data.qvel]),
+                                         data.qpos[:2], goal))
+            env.unwrapped.do_simulation(action, env.unwrapped.frame_skip)
+        return np.array(seen)
+
+    plain, turned = inputs(qpos, qvel, goal), inputs(turned_qpos, turned_qvel, turn @ goal)
+    np.testing.assert_allclose(turned, plain, atol=1e-8)
+    assert not np.allclose(plain[0], plain[-1])  # it moved
+    tilt = plain[:, 1:5]
+    np.testing.assert_allclose(np.linalg.norm(tilt, axis=1), 1.0)
+    assert (tilt[:, 0] >= 0).all()
+    np.testing.assert_allclose(2 * (tilt[:, 0] * tilt[:, 3] + tilt[:, 1] * tilt[:, 2]), 0.0,
+                               atol=1e-12)  # the x axis's y component: heading 0
     env.close()
 
 

@@ -4,7 +4,8 @@ Ids are ``zoo/antmaze-<dataset>`` for D4RL's six (umaze, umaze-diverse, medium-p
 medium-diverse, large-play, large-diverse). As D4RL made them (specs/data.md section 7.2):
 
 - a **goal-reaching ant** (`spot.antmaze.AntGoal`: SAC on the AntMaze body in open ground,
-  goals in a disk of radius 10, the goal's direction scaled to length 10), trained by the
+  goals in a disk of radius 10, the goal's direction scaled to length 10, its state and the
+  goal's direction in its heading frame: `spot.antmaze.controller_input`), trained by the
   trainer like the locomotion recipe's SAC runs (`train_controller`, snapshots every 10k
   steps, resumable);
 - a **waypoint planner** over the maze's cells (`WaypointPlanner`: a breadth-first search to
@@ -43,7 +44,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from spot.antmaze import GOAL_RADIUS, MAZES, Maze, goal_input, make_antmaze
+from spot.antmaze import GOAL_RADIUS, MAZES, Maze, controller_input, make_antmaze
 from spot.data import zoo as files
 from spot.data.d4rl import write_d4rl_hdf5
 from spot.data.zoo import (
@@ -137,7 +138,7 @@ class MazeDriver:
 
     def __call__(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         xy = np.asarray(observation[:2], dtype=np.float64)
-        inputs = np.concatenate([observation[2:], goal_input(xy, self.planner.waypoint(xy))])
+        inputs = controller_input(observation[2:], xy, self.planner.waypoint(xy))
         noise = self.noise * rng.standard_normal(self.controller.info.act_dim)
         action = self.controller.mode(inputs) + noise
         return np.clip(action, -1.0, 1.0).astype(np.float32)
