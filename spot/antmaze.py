@@ -206,6 +206,10 @@ GOAL_INPUT_LENGTH = 10.0
 # in 5 episodes. Minari's goal-reaching ant weighs progress by 10 (its training script's
 # forward_reward_scale).
 PROGRESS_SCALE = 10.0
+# Raised with every change to `AntGoal`'s reward or observation, so that a SAC run started on
+# the old one is not resumed on the new (`spot.envs.EnvInfo.version`): 1 progress weighted 1,
+# 2 weighted 10, 3 the input in the ant's heading frame.
+ANT_GOAL_VERSION = 3
 
 
 def goal_input(xy: np.ndarray, goal: np.ndarray) -> np.ndarray:

@@ -37,6 +37,9 @@ class EnvInfo:
     act_dim: int
     max_action: float = 1.0
     max_episode_steps: int = 1000
+    # The suite's version of an env whose reward or observation is its own (``ant-goal``): an
+    # online run records it and refuses to resume on another (`spot.train`).
+    version: int = 0
 
 
 ENVS = {
@@ -50,7 +53,8 @@ ANTMAZE_ENVS = {f"antmaze-{maze.name}": EnvInfo(f"antmaze-{maze.name}", maze.gym
                                                 max_episode_steps=maze.max_episode_steps)
                 for maze in antmaze.MAZES.values()}
 # The goal-reaching ant behind the local AntMaze datasets (trained online, `spot.zoo.antmaze`).
-ANTMAZE_ENVS["ant-goal"] = EnvInfo("ant-goal", "Ant-v5", antmaze.OBS_DIM, antmaze.ACT_DIM)
+ANTMAZE_ENVS["ant-goal"] = EnvInfo("ant-goal", "Ant-v5", antmaze.OBS_DIM, antmaze.ACT_DIM,
+                                   version=antmaze.ANT_GOAL_VERSION)
 
 # "Ant_maze_..." is how D4RL names AntMaze files, also those not in its list (antmaze-ultra).
 # A family is a word of the name, delimited by - or _: hopper_medium-v2,

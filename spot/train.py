@@ -119,6 +119,16 @@ def _seed_everything(seed: int) -> None:
     random.seed(seed)
 
 
+def _check_env_version(path: Path, env: str, recorded: int | None) -> None:
+    """An online run's checkpoint must come from the env's present version (`EnvInfo.version`;
+    None: a checkpoint older than the record, taken as it is)."""
+    version = env_info(env).version
+    if recorded is not None and recorded != version:
+        raise SpotError(f"{path}: a run on version {recorded} of env {env}, which is now "
+                        f"version {version} (its reward or observation changed); move the run "
+                        "directory away to start over")
+
+
 # What every resume checkpoint holds (a checkpoint is a zip file of torch records).
 CHECKPOINT_KEYS = {"hash", "step", "agent", "rows", "normalizer", "diverged_at", "rng",
                    "elapsed_s"}
@@ -265,6 +275,8 @@ class Trainer:
         # uses stops the run here, not after its last step.
         checksum = data.data_checksum(dataset) if dataset else None
         state = self._checkpoint(digest, dataset, checksum, device)  # None: a fresh start
+        if state is not None and dataset is None:
+            _check_env_version(self.run.checkpoint_path, t.env, state.get("env_version"))
         # Seeded after loading: generating a zoo dataset on first use draws from the global
         # generators (the snapshot policy's construction), and a cached load does not.
         _seed_everything(t.seed)
@@ -411,7 +423,8 @@ class Trainer:
                 state = {"hash": digest, "step": step, "agent": agent.state_dict(),
                          "rows": rows, "normalizer": normalizer.state_dict(),
                          "diverged_at": diverged_at, "rng": _rng_state(),
-                         "elapsed_s": time.perf_counter() - started, "data_checksum": checksum}
+                         "elapsed_s": time.perf_counter() - started, "data_checksum": checksum,
+                         "env_version": info.version}
                 if feed is not None:
                     state |= {"buffer": feed.buffer.state_dict(), "feed": feed.state_dict()}
                 atomic_torch_save(self.run.checkpoint_path, state)
@@ -500,6 +513,7 @@ class Trainer:
             "env_model": dataset.env_model if dataset else None,
             "data_source": dataset.describe_source() if dataset else "online",
             "data_checksum": checksum,
+            "env_version": None if dataset else env_info(t.env).version,
             "steps": step, "seed": t.seed, "members": members,
             "normalized_score": float(np.mean(healthy)) if healthy else None,
             "behavior_score": float(behavior.mean()) if behavior.size else None,

@@ -326,6 +326,29 @@ def test_the_goal_reaching_ants_sac_run_resumes_as_if_never_stopped(tmp_path):
     assert "eval_stochastic_return" in whole.splitlines()[0]
 
 
+def test_a_controller_run_is_not_resumed_on_a_changed_goal_reaching_ant(tmp_path, monkeypatch):
+    """A checkpoint records the env's version (`ANT_GOAL_VERSION`); after a change to the
+    ant's reward or observation, resuming names both versions instead of training on."""
+    import dataclasses
+
+    import spot.envs
+    from spot.train import TrainConfig, Trainer, resolve_config
+
+    config = resolve_config(TrainConfig(
+        algo="sac", env="ant-goal", online=True, steps=400, random_steps=100, eval_every=200,
+        eval_episodes=1, checkpoint_every=100, log_every=100),
+        {"hidden": [16, 16], "batch_size": 32})
+    assert Trainer(config, tmp_path, progress=False, stop_at=200).fit()["status"] == "paused"
+    info = spot.envs.ANTMAZE_ENVS["ant-goal"]
+    monkeypatch.setitem(spot.envs.ANTMAZE_ENVS, "ant-goal",
+                        dataclasses.replace(info, version=info.version + 1))
+    with pytest.raises(SpotError, match=f"version {info.version} of env ant-goal, which is now "
+                                        f"version {info.version + 1}"):
+        Trainer(config, tmp_path, progress=False).fit()
+    monkeypatch.undo()
+    assert Trainer(config, tmp_path, progress=False).fit()["env_version"] == info.version
+
+
 @pytest.mark.parametrize("env", ["ant-goal", "antmaze-umaze"])
 def test_an_online_feeds_checkpoint_keeps_the_episodes_goal(env):
     import torch
