@@ -185,16 +185,46 @@ def test_the_planner_leads_round_the_umaze_wall_to_the_goal():
 
     maze = MAZES["umaze"]
     planner = WaypointPlanner(maze)
+    rng = np.random.default_rng(0)
     goal = maze.cell_xy(maze.goal) + [0.3, -0.2]
     planner.reset(goal)
     cell, path = maze.start, [maze.start]
     while cell != maze.goal:
-        cell = maze.xy_cell(planner.waypoint(maze.cell_xy(cell)))
+        cell = maze.xy_cell(planner.waypoint(maze.cell_xy(cell), rng))
         path.append(cell)
     assert path == [(1, 1), (1, 2), (1, 3), (2, 3), (3, 3), (3, 2), (3, 1)]
-    np.testing.assert_array_equal(planner.waypoint(maze.cell_xy(maze.goal)), goal)
+    np.testing.assert_array_equal(planner.waypoint(maze.cell_xy(maze.goal), rng), goal)
     with pytest.raises(Exception, match="lies in no free cell"):
         planner.reset(maze.cell_xy((2, 1)))  # a wall
+
+
+def test_the_planner_places_the_ant_in_cells_as_d4rls_xy_to_rowcol():
+    """A cell's region runs from its centre to the next centre along increasing rows and
+    columns (D4RL: int(1 + v / 4)), so the ant heading along row 1 is sent round the UMaze's
+    first corner only past the corner cell's centre; waypoints carry D4RL's U[0, 1) m noise
+    along increasing columns and rows (this frame's y runs against the rows); a goal just
+    off its cell's centre toward the wall (gymnasium-robotics' noise) is still the goal's
+    cell, and the goal is the waypoint from the cell before it."""
+    from spot.zoo.antmaze import WaypointPlanner
+
+    maze = MAZES["umaze"]
+    planner = WaypointPlanner(maze)
+    rng = np.random.default_rng(0)
+    planner.reset(maze.cell_xy(maze.goal) + [-0.5, 0.5])  # toward the wall of cells (2, *)
+    corner = maze.cell_xy((1, 3))
+    assert planner.cell(corner + [-0.1, 0.0]) == (1, 2)
+    assert planner.cell(corner + [0.1, -3.9]) == (1, 3)
+    assert planner.cell(corner + [0.1, 0.5]) == (1, 3)  # below 0 along the rows counts as 0
+    before = np.array([planner.waypoint(corner + [-0.5, 0.0], rng) for _ in range(200)])
+    past = np.array([planner.waypoint(corner + [0.5, 0.0], rng) for _ in range(200)])
+    for waypoints, cell in ((before, (1, 3)), (past, (2, 3))):
+        offset = waypoints - maze.cell_xy(cell)
+        assert (offset[:, 0] >= 0).all() and (offset[:, 0] < 1).all()
+        assert (offset[:, 1] <= 0).all() and (offset[:, 1] > -1).all()
+        assert offset.std(axis=0).min() > 0.2  # drawn anew each time
+    # from (3, 2) the next cell is the goal's: the goal itself
+    goal_side = maze.cell_xy((3, 2)) + [0.5, -0.5]
+    np.testing.assert_array_equal(planner.waypoint(goal_side, rng), planner.goal)
 
 
 def test_rewards_and_terminals_are_relabelled_against_the_evaluation_goal():

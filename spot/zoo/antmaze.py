@@ -8,9 +8,10 @@ medium-diverse, large-play, large-diverse). As D4RL made them (specs/data.md sec
   goal's direction in its heading frame: `spot.antmaze.controller_input`), trained by the
   trainer like the locomotion recipe's SAC runs (`train_controller`, snapshots every 10k
   steps, resumable);
-- a **waypoint planner** over the maze's cells (`WaypointPlanner`: a breadth-first search to
-  the goal's cell; the next cell's centre is the waypoint, the goal itself in its own cell),
-  whose waypoint's direction the ant is fed;
+- a **waypoint planner** over the maze's cells (`WaypointPlanner`: D4RL's, a breadth-first
+  search to the goal's cell; the next cell's centre plus D4RL's noise is the waypoint, the goal
+  itself from the cell before the goal's; cells placed as D4RL's ``_xy_to_rowcol`` places
+  them), whose waypoint's direction the ant is fed;
 - the ant's deterministic action plus Gaussian noise of std 0.2, clipped to [-1, 1];
 - episodes of 1000 steps (D4RL's ran 1001) that never end at the goal, a new start and
   commanded goal each: umaze from cell (1, 1) to (3, 1); play from any free cell to one of
@@ -44,7 +45,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from spot.antmaze import GOAL_RADIUS, MAZES, Maze, controller_input, make_antmaze
+from spot.antmaze import CELL_SIZE, GOAL_RADIUS, MAZES, Maze, controller_input, make_antmaze
 from spot.data import zoo as files
 from spot.data.d4rl import write_d4rl_hdf5
 from spot.data.zoo import (
@@ -89,40 +90,71 @@ PLAY_GOALS = {"medium": ((2, 6), (5, 1), (6, 5)),
 
 
 class WaypointPlanner:
-    """Breadth-first search over the maze's free cells (4-neighbours) to a goal's cell."""
+    """D4RL's navigation policy (``create_navigation_policy`` of its ``maze_env.py``) on the
+    maze's cells.
+
+    - The cell a point lies in is D4RL's ``_xy_to_rowcol``, ``int(1 + v / 4)`` along rows and
+      columns from the start cell's centre (coordinates below it counted as 0): a cell's region
+      runs from its centre to the next cell's centre along increasing rows and columns, half a
+      cell off the walls' grid. So heading along increasing rows or columns the ant turns at a
+      corner cell's centre, not as it enters the cell (which steers it across the wall's
+      corner: the first planner here did that, and the ant caught on the UMaze's corners).
+    - A breadth-first search from the goal's cell gives the next cell on a shortest path
+      (through free cells; the ant's own cell may lie in a wall's region). The goal's cell is
+      the one it lies in on the walls' grid: D4RL's goals lie within 1.5 m of their cell's
+      centre toward increasing rows and columns (its goal noise is positive), where its lookup
+      and the walls' grid agree, but gymnasium-robotics' goals lie within +-1 m of it, and
+      D4RL's lookup would put one in the wall beside it.
+    - The waypoint is that cell's centre plus U[0, 1) m along increasing columns and rows
+      (D4RL's ``add_random_noise``, drawn anew at every step), or the goal itself once the next
+      cell is the goal's.
+    """
 
     def __init__(self, maze: Maze):
         self.maze = maze
         self.free = set(maze.free_cells())
         self.goal = None
+        self.target: tuple[int, int] | None = None
         self.distance: dict[tuple[int, int], int] = {}
+
+    def cell(self, xy: np.ndarray) -> tuple[int, int]:
+        """D4RL's cell of point ``xy`` (`Maze.xy_cell` is the walls' grid); this frame's y
+        runs against the rows, D4RL's along them."""
+        rows, columns = max(-float(xy[1]), 0.0), max(float(xy[0]), 0.0)
+        return (self.maze.start[0] + int(rows // CELL_SIZE),
+                self.maze.start[1] + int(columns // CELL_SIZE))
 
     def reset(self, goal: np.ndarray) -> None:
         """Plan to ``goal`` (a point of the observation's frame)."""
         self.goal = np.asarray(goal, dtype=np.float64)
-        target = self.maze.xy_cell(self.goal)
-        if target not in self.free:
+        if self.maze.xy_cell(self.goal) not in self.free:
             raise DatasetError(f"{self.maze.name}: goal {self.goal} lies in no free cell")
-        self.distance = {target: 0}
-        queue = deque([target])
+        self.target = self.maze.xy_cell(self.goal)
+        self.distance = {self.target: 0}
+        queue = deque([self.target])
         while queue:
             cell = queue.popleft()
-            for step in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-                near = (cell[0] + step[0], cell[1] + step[1])
+            for near in _neighbours(cell):
                 if near in self.free and near not in self.distance:
                     self.distance[near] = self.distance[cell] + 1
                     queue.append(near)
 
-    def waypoint(self, xy: np.ndarray) -> np.ndarray:
-        """The next cell's centre on a shortest path to the goal's cell; the goal itself from
-        its own cell (or from a point outside every free cell, where nothing better is known)."""
-        cell = self.maze.xy_cell(xy)
-        here = self.distance.get(cell)
-        if not here:
+    def waypoint(self, xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Where the ant at ``xy`` is sent: the next cell's centre with D4RL's noise (from
+        ``rng``), or the goal (from the goal's cell and the one before it, or from a point
+        with no path known)."""
+        here = self.cell(xy)
+        if here == self.target:
             return self.goal
-        near = min(((cell[0] + a, cell[1] + b) for a, b in ((1, 0), (-1, 0), (0, 1), (0, -1))),
-                   key=lambda c: self.distance.get(c, math.inf))
-        return self.maze.cell_xy(near)
+        near = min(_neighbours(here), key=lambda c: self.distance.get(c, math.inf))
+        if near == self.target or near not in self.distance:
+            return self.goal
+        columns, rows = rng.uniform(0.0, 0.25 * CELL_SIZE, 2)
+        return self.maze.cell_xy(near) + np.array([columns, -rows])
+
+
+def _neighbours(cell: tuple[int, int]) -> list[tuple[int, int]]:
+    return [(cell[0] + a, cell[1] + b) for a, b in ((1, 0), (-1, 0), (0, 1), (0, -1))]
 
 
 class MazeDriver:
@@ -138,7 +170,7 @@ class MazeDriver:
 
     def __call__(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         xy = np.asarray(observation[:2], dtype=np.float64)
-        inputs = controller_input(observation[2:], xy, self.planner.waypoint(xy))
+        inputs = controller_input(observation[2:], xy, self.planner.waypoint(xy, rng))
         noise = self.noise * rng.standard_normal(self.controller.info.act_dim)
         action = self.controller.mode(inputs) + noise
         return np.clip(action, -1.0, 1.0).astype(np.float32)
