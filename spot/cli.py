@@ -300,7 +300,7 @@ def cmd_datasets_select_controller(args: argparse.Namespace) -> int:
 
     entry = select_controller(episodes=args.episodes)
     print(json.dumps(entry["gate"], indent=2))
-    return 0 if entry["gate"]["passed"] else 1
+    return 0 if entry["gate"]["mazes_passed"] else 1
 
 
 def cmd_datasets_select(args: argparse.Namespace) -> int:
@@ -624,7 +624,8 @@ def build_parser() -> argparse.ArgumentParser:
     select.set_defaults(func=cmd_datasets_select)
     controller = datasets_commands.add_parser(
         "select-controller", help="gate the AntMaze controller's best snapshots on every maze "
-                                  "and ship the best that reaches the goal in 80%% of episodes")
+                                  "and ship the best; it makes the datasets of each maze where "
+                                  "it reaches the goal in 80%% of episodes")
     controller.add_argument("--episodes", type=int, default=50, help="episodes a maze")
     controller.set_defaults(func=cmd_datasets_select_controller)
     verify = datasets_commands.add_parser(

@@ -252,7 +252,34 @@ def controller(tmp_path, monkeypatch):
     path = recipe.controller_path()
     path.parent.mkdir(parents=True)
     torch.save(TanhGaussianActor(1, 29, 8, 1.0).state_dict(), path)
+    _ship_controller(path, list(MAZES))
     return path
+
+
+def _ship_controller(path, mazes):
+    """The manifest's record of a controller that passed the gate on ``mazes``."""
+    from spot.data.zoo import assets_dir, read_manifest
+    from spot.zoo.manifest import file_sha, write_manifest
+
+    manifest = read_manifest()
+    manifest["envs"].setdefault("antmaze", {})["policies"] = {"controller": {
+        "file": str(path.relative_to(assets_dir())), "sha256": file_sha(path), "mazes": mazes,
+        "gate": {maze: 0.9 if maze in mazes else 0.4 for maze in MAZES}}}
+    write_manifest(manifest)
+
+
+def test_a_controller_that_failed_the_gate_on_a_maze_makes_no_datasets_of_it(controller):
+    from spot import zoo
+    from spot.errors import DatasetError
+
+    _ship_controller(controller, ["umaze", "medium"])
+    assert zoo.unavailable("zoo/antmaze-medium-play", 2000) is None
+    why = zoo.unavailable("zoo/antmaze-large-diverse", 2000)
+    assert why == ("the zoo's AntMaze controller failed the gate on the large maze (reached its "
+                   "goal in 40% of the gate's episodes; the gate is 80%): train on and select "
+                   "again")
+    with pytest.raises(DatasetError, match="failed the gate on the large maze"):
+        zoo.ensure("zoo/antmaze-large-play", 2000, progress=False)
 
 
 def test_a_generated_antmaze_file_is_d4rls_layout_and_recipe(controller):
@@ -310,6 +337,43 @@ def test_the_gate_refuses_a_controller_that_does_not_reach_the_goals(controller,
     assert set(entry["gate"]["candidates"]) == {"10000", "20000"}
     assert entry["gate"]["candidates"]["20000"] == {"umaze": 0.0, "medium": 0.0, "large": 0.0}
     assert read_manifest()["envs"]["antmaze"]["gate"]["passed"] is False
+
+
+def test_the_gate_ships_a_controller_for_the_mazes_it_passed(controller, tmp_path,
+                                                             monkeypatch):
+    """The snapshot passing on the most mazes is shipped, for those mazes; the card says which
+    maze failed and at what rate."""
+    import csv
+    import shutil
+
+    from spot import zoo
+    from spot.zoo import antmaze as recipe
+    from spot.zoo.card import _antmaze
+    from spot.zoo.locomotion import behavior_run_dir
+
+    monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / "cache"))
+    snapshots = behavior_run_dir("ant-goal") / "snapshots"
+    snapshots.mkdir(parents=True)
+    with open(snapshots.parent / "metrics.csv", "w") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["step", "member", "eval_return", "eval_stochastic_return"])
+        for step in (10_000, 20_000, 30_000):
+            shutil.copy(controller, snapshots / f"step_{step:08d}.pt")
+            writer.writerow([step, 0, step / 1000, step / 1000])
+    controller.unlink()
+    rates = iter([{"umaze": 0.7, "medium": 0.7, "large": 0.7},  # 30k: the best return first
+                  {"umaze": 0.9, "medium": 0.85, "large": 0.4},  # 20k
+                  {"umaze": 0.95, "medium": 0.5, "large": 0.6}])  # 10k
+    monkeypatch.setattr(recipe, "gate", lambda policy, episodes: next(rates))
+    entry = recipe.select_controller(episodes=2, candidates=3)
+    assert entry["gate"]["chosen"] == 20_000 and entry["gate"]["passed"] is False
+    assert entry["gate"]["mazes_passed"] == ["umaze", "medium"]
+    assert entry["policies"]["controller"]["mazes"] == ["umaze", "medium"] and controller.exists()
+    assert zoo.unavailable("zoo/antmaze-medium-diverse", 2000) is None
+    assert "40%" in zoo.unavailable("zoo/antmaze-large-play", 2000)
+    assert ("passed on umaze, medium, shipped as `policies/antmaze-controller.pt`; below the "
+            "gate on large, whose datasets are not made.") in _antmaze({"envs": {
+                "antmaze": entry}, "datasets": {}})
 
 
 def test_spot_trains_and_fine_tunes_on_zoo_antmaze_with_the_authors_settings(

@@ -21,11 +21,11 @@ medium-diverse, large-play, large-diverse). As D4RL made them (specs/data.md sec
   position lies within 0.5 m of the evaluation goal cell's centre), so terminals mark goal rows
   inside episodes and do not end them; ``infos/goal`` holds the commanded goal.
 
-**Quality gate**: a controller snapshot is shipped only if planner plus controller, with the
-collection's noise, reach the goal in at least 80% of the evaluation episodes on every maze
-(D4RL's evaluation start and goal, its time limit); `select_controller` records each maze's
-measured rate in the manifest, shipped or not, and each file records its episodes' success
-rate against their commanded goals.
+**Quality gate**: a maze's datasets are made only with a controller snapshot whose planner
+plus controller, with the collection's noise, reach the goal in at least 80% of the evaluation
+episodes on that maze (D4RL's evaluation start and goal, its time limit); `select_controller`
+records each maze's measured rate in the manifest, shipped or not, and each file records its
+episodes' success rate against their commanded goals.
 
 What differs from D4RL's data (the body, its control rate and noise: `spot.antmaze`) makes
 these files the suite's own benchmark, never D4RL's: reports name them zoo data.
@@ -288,8 +288,10 @@ def train_controller(steps: int | None = None, progress: bool = True, seed: int 
 
 def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CANDIDATES) -> dict:
     """Gate the controller run's best snapshots (by their 5-episode training return) on every
-    maze and ship the best that passes (at least `GATE` on each maze; the highest lowest rate
-    among those); the manifest records every candidate's rates, shipped or not."""
+    maze and ship the best: the one that passes (at least `GATE`) on the most mazes, then the
+    one with the highest lowest rate. It is shipped if it passes on any maze, and makes the
+    datasets of those mazes only (`unavailable`); the manifest records every candidate's
+    rates, shipped or not."""
     from spot.zoo.locomotion import _behavior_metrics, behavior_run_dir, best_snapshots
 
     rows = _behavior_metrics(CONTROLLER)
@@ -300,22 +302,28 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
                            f"train-behavior {CONTROLLER})")
     rates = {step: gate(SnapshotPolicy(snapshots / f"step_{step:08d}.pt", CONTROLLER),
                         episodes) for step in steps}
-    best = max(rates, key=lambda step: min(rates[step].values()))
-    passed = min(rates[best].values()) >= GATE
+
+    def passed(step: int) -> list[str]:
+        return [maze for maze, rate in rates[step].items() if rate >= GATE]
+
+    best = max(rates, key=lambda step: (len(passed(step)), min(rates[step].values())))
     manifest = read_manifest()
     entry = manifest["envs"].setdefault("antmaze", {})
     entry["gate"] = {
         "rule": f"planner plus controller (action noise {ACTION_NOISE}) from D4RL's evaluation "
-                f"start to its goal, {episodes} episodes a maze, at least {GATE:.0%} on each",
+                f"start to its goal, {episodes} episodes a maze, at least {GATE:.0%} on a maze "
+                "for its datasets",
         "candidates": {str(step): rate for step, rate in rates.items()},
-        "chosen": best, "passed": passed, "steps_trained": int(rows[-1]["step"])}
-    if passed:
-        target = controller_path()
+        "chosen": best, "passed": len(passed(best)) == len(MAZES), "mazes_passed": passed(best),
+        "steps_trained": int(rows[-1]["step"])}
+    policies = entry.setdefault("policies", {})
+    target = controller_path()
+    if passed(best):
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(snapshots / f"step_{best:08d}.pt", target)
-        entry.setdefault("policies", {})["controller"] = {
+        policies["controller"] = {
             "file": str(target.relative_to(assets_dir())), "step": best,
-            "sha256": file_sha(target), "gate": rates[best]}
+            "sha256": file_sha(target), "gate": rates[best], "mazes": passed(best)}
     write_manifest(manifest)
     return entry
 
@@ -329,10 +337,22 @@ def record(dataset_id: str, progress: bool = False) -> dict:
 
 
 def unavailable(dataset_id: str, size: int | None = None) -> str | None:
-    if zoo_path(dataset_id, size).is_file() or controller_path().is_file():
+    """Why ``dataset_id`` cannot be made here (None: it is cached, or the shipped controller
+    passed the gate on its maze)."""
+    if zoo_path(dataset_id, size).is_file():
         return None
-    return (f"no AntMaze controller in the zoo yet (spot datasets train-behavior {CONTROLLER}, "
-            f"then spot datasets select-controller)")
+    if not controller_path().is_file():
+        return (f"no AntMaze controller in the zoo yet (spot datasets train-behavior "
+                f"{CONTROLLER}, then spot datasets select-controller)")
+    maze = RECIPES[parse_zoo_id(dataset_id)[1]].maze
+    shipped = read_manifest()["envs"].get("antmaze", {}).get("policies", {}).get("controller", {})
+    if maze in shipped.get("mazes", ()):
+        return None
+    rate = shipped.get("gate", {}).get(maze)
+    measured = f"reached its goal in {rate:.0%} of the gate's episodes" if rate is not None else (
+        "has no gate result for it in the manifest")
+    return (f"the zoo's AntMaze controller failed the gate on the {maze} maze ({measured}; "
+            f"the gate is {GATE:.0%}): train on and select again")
 
 
 def generate(dataset_id: str, size: int | None = None, progress: bool = True) -> Path:
@@ -341,8 +361,9 @@ def generate(dataset_id: str, size: int | None = None, progress: bool = True) ->
     if size is not None and size < 2:
         raise DatasetError(f"{dataset_id}: size must be at least 2, got {size}")
     path = controller_path()
-    if not path.is_file():
-        raise DatasetError(f"{dataset_id}: {unavailable(dataset_id, size)}")
+    why = unavailable(dataset_id, size)
+    if why is not None:
+        raise DatasetError(f"{dataset_id}: {why}")
     shipped = read_manifest()["envs"].get("antmaze", {}).get("policies", {}).get("controller", {})
     recipe = RECIPES[level]
     arrays, episodes = collect(level, SnapshotPolicy(path, CONTROLLER),

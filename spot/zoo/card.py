@@ -167,11 +167,17 @@ def _antmaze(manifest: dict) -> str:
     else:
         rates = gate["candidates"][str(gate["chosen"])]
         measured = ", ".join(f"{maze} {rate:.0%}" for maze, rate in rates.items())
+        passed = gate.get("mazes_passed", list(rates) if gate["passed"] else [])
+        failed = [maze for maze in rates if maze not in passed]
         verdict = (f"Gate: {gate['rule']}. Best snapshot: step {gate['chosen']:,} of "
-                   f"{gate['steps_trained']:,} ({measured}): "
-                   + (f"passed, shipped as `{controller['file']}`." if gate["passed"] and
-                      controller else "below the gate, nothing shipped; the AntMaze datasets "
-                      "cannot be made until a snapshot passes (train on)."))
+                   f"{gate['steps_trained']:,} ({measured}): ")
+        if not passed or not controller:
+            verdict += ("below the gate on every maze, nothing shipped; the AntMaze datasets "
+                        "cannot be made until a snapshot passes (train on).")
+        else:
+            verdict += (f"passed on {', '.join(passed)}, shipped as `{controller['file']}`"
+                        + (f"; below the gate on {', '.join(failed)}, whose datasets are not "
+                           "made." if failed else "."))
     return f"""
 
 ## AntMaze
