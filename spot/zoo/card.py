@@ -148,12 +148,17 @@ of the expert snapshot, on the v5 environment.
 
 def _antmaze(manifest: dict) -> str:
     """The AntMaze datasets: each file's success rates, and the controller's gate."""
+    from spot.antmaze import MAZES, maze_of
+
     entry = manifest["envs"].get("antmaze", {})
+    shipped = entry.get("policies", {}).get("controller", {}).get("mazes")
     rows = []
     for level in ANTMAZE_LEVELS:
         name = f"zoo/antmaze-{level}"
         stats = manifest["datasets"].get(name)
-        rows.append({"dataset": name, "rows": "not generated yet"} if stats is None else {
+        absent = ("not made: the controller is below the gate on this maze"
+                  if shipped is not None and maze_of(name) not in shipped else "not generated yet")
+        rows.append({"dataset": name, "rows": absent} if stats is None else {
             "dataset": name, "rows": f"{stats['rows']:,}", "episodes": stats["episodes"],
             "goal rows": f"{stats['terminals']:,}",
             "episodes reaching the evaluation goal": f"{_fmt(stats.get('normalized_score'))}%",
@@ -166,6 +171,7 @@ def _antmaze(manifest: dict) -> str:
         verdict = "No controller has been gated yet (spot datasets select-controller)."
     else:
         rates = gate["candidates"][str(gate["chosen"])]
+        rates = {maze: rates[maze] for maze in MAZES if maze in rates}  # the manifest sorts them
         measured = ", ".join(f"{maze} {rate:.0%}" for maze, rate in rates.items())
         passed = gate.get("mazes_passed", list(rates) if gate["passed"] else [])
         failed = [maze for maze in rates if maze not in passed]
