@@ -45,7 +45,12 @@ class Group:
 
 
 def _family(cell: Cell) -> str:
-    return cell.dataset.split("-")[0]
+    """The env whose shapes price a cell's steps: its family's, or its AntMaze maze's."""
+    from spot.antmaze import maze_of
+
+    family = cell.dataset.split("-")[0]
+    maze = maze_of(cell.dataset) if family == "antmaze" else None
+    return f"antmaze-{maze}" if maze else family
 
 
 def _prefit(config: dict):
@@ -122,7 +127,7 @@ def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str
     """The plan of a grid as text (the ``--plan`` output)."""
     import torch
 
-    from spot.envs import ENVS
+    from spot.envs import ANTMAZE_ENVS, ENVS
     from spot.machine import cpu_label, machine
 
     torch.set_num_threads(1)
@@ -147,7 +152,7 @@ def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str
         print(f"measuring the train-step rates of {len(groups)} method and environment pairs, "
               f"about {BENCH_SECONDS:g} s each ...", file=sys.stderr, flush=True)
     for group in groups.values():
-        if group.env not in ENVS:
+        if group.env not in ENVS and group.env not in ANTMAZE_ENVS:
             unknown.append(f"{group.method} on {group.env} ({group.runs} runs): no "
                            f"{group.env} environment here yet")
             continue

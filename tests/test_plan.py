@@ -96,3 +96,25 @@ def test_the_time_left_is_the_steps_at_the_measured_rates(plan_spec):
     assert sorted(key[:2] for key in rates) == [("fit", "hopper"), ("step", "spot"),
                                                 ("step", "spot_strong"), ("step", "td3_bc")]
     assert ("spot", "antmaze") not in groups  # cells that cannot run are not priced
+
+
+def test_antmaze_rows_are_priced_on_their_mazes_shapes(tmp_path, monkeypatch):
+    """An AntMaze row is grouped and priced by its maze's env (29 inputs, 8 actions), not left
+    "not estimated" under its family."""
+    from spot import plan
+    from spot.spec import load_spec
+    from spot.sweep import expand
+
+    monkeypatch.setattr(plan, "BENCH_SECONDS", 0.2)
+    monkeypatch.setenv("SPOT_RUNS_DIR", str(tmp_path / "runs"))
+    path = tmp_path / "mazes.yaml"
+    path.write_text(PLAN.replace("[hopper-random, antmaze-umaze]",
+                                 "[antmaze-umaze-diverse, antmaze-large-play]")
+                    .replace('"zoo/{env}-random"', '"{env}-{level}-v2"'))
+    spec = load_spec(str(path))
+    _, _, _, groups = plan.tally(expand(spec, spec.profile("smoke")))
+    assert {env for _, env in groups} == {"antmaze-umaze", "antmaze-large"}
+    group = groups["td3_bc", "antmaze-large"]
+    group.price("cpu", {})
+    assert group.runs == 2 and group.rate > 0
+    assert group.seconds == pytest.approx(600 / group.rate)
