@@ -312,13 +312,12 @@ def test_a_generated_antmaze_file_is_d4rls_layout_and_recipe(controller):
     assert len(data.load("zoo/antmaze-medium-play", size=2500)) == 2500 - 2 - 1
 
 
-def test_the_gate_refuses_a_controller_that_does_not_reach_the_goals(controller, tmp_path,
-                                                                      monkeypatch):
+def _controller_run(controller, tmp_path, monkeypatch, steps) -> None:
+    """A controller SAC run in a temporary cache: ``controller`` as its snapshot at each of
+    ``steps``, ranked by step in its metrics."""
     import csv
     import shutil
 
-    from spot.data.zoo import read_manifest
-    from spot.zoo import antmaze as recipe
     from spot.zoo.locomotion import behavior_run_dir
 
     monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / "cache"))
@@ -327,9 +326,17 @@ def test_the_gate_refuses_a_controller_that_does_not_reach_the_goals(controller,
     with open(snapshots.parent / "metrics.csv", "w") as handle:
         writer = csv.writer(handle)
         writer.writerow(["step", "member", "eval_return", "eval_stochastic_return"])
-        for step in (10_000, 20_000):
+        for step in steps:
             shutil.copy(controller, snapshots / f"step_{step:08d}.pt")
             writer.writerow([step, 0, step / 1000, step / 1000])
+
+
+def test_the_gate_refuses_a_controller_that_does_not_reach_the_goals(controller, tmp_path,
+                                                                      monkeypatch):
+    from spot.data.zoo import read_manifest
+    from spot.zoo import antmaze as recipe
+
+    _controller_run(controller, tmp_path, monkeypatch, (10_000, 20_000))
     controller.unlink()
     assert "no AntMaze controller" in recipe.unavailable("zoo/antmaze-umaze")
     entry = recipe.select_controller(episodes=1, candidates=2)
@@ -343,23 +350,12 @@ def test_the_gate_ships_a_controller_for_the_mazes_it_passed(controller, tmp_pat
                                                              monkeypatch):
     """The snapshot passing on the most mazes is shipped, for those mazes; the card says which
     maze failed and at what rate."""
-    import csv
-    import shutil
 
     from spot import zoo
     from spot.zoo import antmaze as recipe
     from spot.zoo.card import _antmaze
-    from spot.zoo.locomotion import behavior_run_dir
 
-    monkeypatch.setenv("SPOT_DATA_DIR", str(tmp_path / "cache"))
-    snapshots = behavior_run_dir("ant-goal") / "snapshots"
-    snapshots.mkdir(parents=True)
-    with open(snapshots.parent / "metrics.csv", "w") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["step", "member", "eval_return", "eval_stochastic_return"])
-        for step in (10_000, 20_000, 30_000):
-            shutil.copy(controller, snapshots / f"step_{step:08d}.pt")
-            writer.writerow([step, 0, step / 1000, step / 1000])
+    _controller_run(controller, tmp_path, monkeypatch, (10_000, 20_000, 30_000))
     controller.unlink()
     rates = iter([{"umaze": 0.7, "medium": 0.7, "large": 0.7},  # 30k: the best return first
                   {"umaze": 0.9, "medium": 0.85, "large": 0.4},  # 20k
