@@ -46,11 +46,10 @@ class Group:
 
 def _family(cell: Cell) -> str:
     """The env whose shapes price a cell's steps: its family's, or its AntMaze maze's."""
-    from spot.antmaze import maze_of
+    from spot.envs import env_of
 
     family = cell.dataset.split("-")[0]
-    maze = maze_of(cell.dataset) if family == "antmaze" else None
-    return f"antmaze-{maze}" if maze else family
+    return env_of(family, cell.dataset) or family
 
 
 def _prefit(config: dict):

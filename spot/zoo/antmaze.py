@@ -127,9 +127,9 @@ class WaypointPlanner:
     def reset(self, goal: np.ndarray) -> None:
         """Plan to ``goal`` (a point of the observation's frame)."""
         self.goal = np.asarray(goal, dtype=np.float64)
-        if self.maze.xy_cell(self.goal) not in self.free:
-            raise DatasetError(f"{self.maze.name}: goal {self.goal} lies in no free cell")
         self.target = self.maze.xy_cell(self.goal)
+        if self.target not in self.free:
+            raise DatasetError(f"{self.maze.name}: goal {self.goal} lies in no free cell")
         self.distance = {self.target: 0}
         queue = deque([self.target])
         while queue:
@@ -307,6 +307,7 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
         return [maze for maze, rate in rates[step].items() if rate >= GATE]
 
     best = max(rates, key=lambda step: (len(passed(step)), min(rates[step].values())))
+    mazes = passed(best)
     manifest = read_manifest()
     entry = manifest["envs"].setdefault("antmaze", {})
     entry["gate"] = {
@@ -314,16 +315,15 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
                 f"start to its goal, {episodes} episodes a maze, at least {GATE:.0%} on a maze "
                 "for its datasets",
         "candidates": {str(step): rate for step, rate in rates.items()},
-        "chosen": best, "passed": len(passed(best)) == len(MAZES), "mazes_passed": passed(best),
+        "chosen": best, "passed": len(mazes) == len(MAZES), "mazes_passed": mazes,
         "steps_trained": int(rows[-1]["step"])}
-    policies = entry.setdefault("policies", {})
-    target = controller_path()
-    if passed(best):
+    if mazes:
+        target = controller_path()
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(snapshots / f"step_{best:08d}.pt", target)
-        policies["controller"] = {
+        entry.setdefault("policies", {})["controller"] = {
             "file": str(target.relative_to(assets_dir())), "step": best,
-            "sha256": file_sha(target), "gate": rates[best], "mazes": passed(best)}
+            "sha256": file_sha(target), "gate": rates[best], "mazes": mazes}
     write_manifest(manifest)
     return entry
 
@@ -336,6 +336,11 @@ def record(dataset_id: str, progress: bool = False) -> dict:
     return record_file(dataset_id, extra={"commanded_success_rate": commanded})
 
 
+def shipped_controller() -> dict:
+    """The manifest's entry of the shipped controller ({} if none)."""
+    return read_manifest()["envs"].get("antmaze", {}).get("policies", {}).get("controller", {})
+
+
 def unavailable(dataset_id: str, size: int | None = None) -> str | None:
     """Why ``dataset_id`` cannot be made here (None: it is cached, or the shipped controller
     passed the gate on its maze)."""
@@ -345,7 +350,7 @@ def unavailable(dataset_id: str, size: int | None = None) -> str | None:
         return (f"no AntMaze controller in the zoo yet (spot datasets train-behavior "
                 f"{CONTROLLER}, then spot datasets select-controller)")
     maze = RECIPES[parse_zoo_id(dataset_id)[1]].maze
-    shipped = read_manifest()["envs"].get("antmaze", {}).get("policies", {}).get("controller", {})
+    shipped = shipped_controller()
     if maze in shipped.get("mazes", ()):
         return None
     rate = shipped.get("gate", {}).get(maze)
@@ -364,7 +369,7 @@ def generate(dataset_id: str, size: int | None = None, progress: bool = True) ->
     why = unavailable(dataset_id, size)
     if why is not None:
         raise DatasetError(f"{dataset_id}: {why}")
-    shipped = read_manifest()["envs"].get("antmaze", {}).get("policies", {}).get("controller", {})
+    shipped = shipped_controller()
     recipe = RECIPES[level]
     arrays, episodes = collect(level, SnapshotPolicy(path, CONTROLLER),
                                files.FULL_SIZE if size is None else size,

@@ -151,7 +151,8 @@ def _antmaze(manifest: dict) -> str:
     from spot.antmaze import MAZES, maze_of
 
     entry = manifest["envs"].get("antmaze", {})
-    shipped = entry.get("policies", {}).get("controller", {}).get("mazes")
+    controller = entry.get("policies", {}).get("controller")
+    shipped = controller.get("mazes") if controller else None
     rows = []
     for level in ANTMAZE_LEVELS:
         name = f"zoo/antmaze-{level}"
@@ -166,14 +167,13 @@ def _antmaze(manifest: dict) -> str:
                 f"{_fmt(100 * stats['commanded_success_rate'])}%"
                 if "commanded_success_rate" in stats else "—"})
     gate = entry.get("gate")
-    controller = entry.get("policies", {}).get("controller")
     if gate is None:
         verdict = "No controller has been gated yet (spot datasets select-controller)."
     else:
         rates = gate["candidates"][str(gate["chosen"])]
         rates = {maze: rates[maze] for maze in MAZES if maze in rates}  # the manifest sorts them
         measured = ", ".join(f"{maze} {rate:.0%}" for maze, rate in rates.items())
-        passed = gate.get("mazes_passed", list(rates) if gate["passed"] else [])
+        passed = gate["mazes_passed"]
         failed = [maze for maze in rates if maze not in passed]
         verdict = (f"Gate: {gate['rule']}. Best snapshot: step {gate['chosen']:,} of "
                    f"{gate['steps_trained']:,} ({measured}): ")
