@@ -344,6 +344,22 @@ def test_the_gate_refuses_a_controller_that_does_not_reach_the_goals(controller,
     assert set(entry["gate"]["candidates"]) == {"10000", "20000"}
     assert entry["gate"]["candidates"]["20000"] == {"umaze": 0.0, "medium": 0.0, "large": 0.0}
     assert read_manifest()["envs"]["antmaze"]["gate"]["passed"] is False
+    failures = entry["gate"]["failures"]
+    assert set(failures) == {"umaze", "medium", "large"}
+    assert all(count["failed"] == 1 and count["on_its_back"] in (0, 1)
+               for count in failures.values())
+
+
+def test_an_ant_on_its_back_is_told_from_a_tilted_one():
+    from spot.zoo.antmaze import upside_down
+
+    def turned(angle):  # the torso turned by ``angle`` about the x axis
+        qpos = np.zeros(15)
+        qpos[3:5] = np.cos(angle / 2), np.sin(angle / 2)
+        return qpos
+
+    assert not upside_down(turned(0.0)) and not upside_down(turned(1.4))
+    assert upside_down(turned(1.8)) and upside_down(turned(np.pi))
 
 
 def test_the_gate_ships_a_controller_for_the_mazes_it_passed(controller, tmp_path,
@@ -360,7 +376,12 @@ def test_the_gate_ships_a_controller_for_the_mazes_it_passed(controller, tmp_pat
     rates = iter([{"umaze": 0.7, "medium": 0.7, "large": 0.7},  # 30k: the best return first
                   {"umaze": 0.9, "medium": 0.85, "large": 0.4},  # 20k
                   {"umaze": 0.95, "medium": 0.5, "large": 0.6}])  # 10k
-    monkeypatch.setattr(recipe, "gate", lambda policy, episodes: next(rates))
+
+    def gate(policy, episodes):  # of 20 episodes, a failed one in two ends on the ant's back
+        return {maze: recipe.GateResult(rate, round(20 * (1 - rate)), round(10 * (1 - rate)))
+                for maze, rate in next(rates).items()}
+
+    monkeypatch.setattr(recipe, "gate", gate)
     entry = recipe.select_controller(episodes=2, candidates=3)
     assert entry["gate"]["chosen"] == 20_000 and entry["gate"]["passed"] is False
     assert entry["gate"]["mazes_passed"] == ["umaze", "medium"]
@@ -368,7 +389,8 @@ def test_the_gate_ships_a_controller_for_the_mazes_it_passed(controller, tmp_pat
     assert zoo.unavailable("zoo/antmaze-medium-diverse", 2000) is None
     assert "40%" in zoo.unavailable("zoo/antmaze-large-play", 2000)
     assert ("passed on umaze, medium, shipped as `policies/antmaze-controller.pt`; below the "
-            "gate on large, whose datasets are not made.") in _antmaze({"envs": {
+            "gate on large (6 of its 12 failed episodes ended with the ant on its back), whose "
+            "datasets are not made.") in _antmaze({"envs": {
                 "antmaze": entry}, "datasets": {}})
 
 

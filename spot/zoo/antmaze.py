@@ -250,14 +250,31 @@ def relabel(next_observations: np.ndarray, maze: Maze) -> tuple[np.ndarray, np.n
     return near.astype(np.float32), near
 
 
+@dataclass(frozen=True)
+class GateResult:
+    """One maze's gate episodes: the fraction reaching the goal, and of those that did not,
+    how many ended with the ant on its back (the torso's up axis below the horizon), the
+    failure an ant cannot recover from."""
+
+    rate: float
+    failed: int
+    on_its_back: int
+
+
+def upside_down(qpos: np.ndarray) -> bool:
+    """Whether the torso's up axis points below the horizon (quaternion w, x, y, z at
+    qpos[3:7]: the up axis's height is 1 - 2 (x^2 + y^2))."""
+    return bool(1.0 - 2.0 * (qpos[4] ** 2 + qpos[5] ** 2) < 0.0)
+
+
 def _gate_episodes(maze_name: str, controller: SnapshotPolicy, episodes: int,
-                   seed: int) -> float:
+                   seed: int) -> GateResult:
     """Planner plus controller, with the collection's noise, from D4RL's evaluation start to its
     goal, under its time limit: the fraction of episodes that reach the goal."""
     env = make_antmaze(maze_name)
     driver = MazeDriver(controller, MAZES[maze_name])
     rng = np.random.default_rng(seed)
-    successes = 0
+    successes = on_its_back = 0
     try:
         for episode in range(episodes):
             observation, info = env.reset(seed=seed + episode)
@@ -266,14 +283,15 @@ def _gate_episodes(maze_name: str, controller: SnapshotPolicy, episodes: int,
             while not (terminated or truncated):
                 observation, _, terminated, truncated, info = env.step(driver(observation, rng))
             successes += bool(terminated)
+            on_its_back += not terminated and upside_down(env.unwrapped.data.qpos)
     finally:
         env.close()
-    return successes / episodes
+    return GateResult(successes / episodes, episodes - successes, on_its_back)
 
 
 def gate(controller: SnapshotPolicy, episodes: int = GATE_EPISODES, seed: int = 0,
-         mazes: tuple[str, ...] = tuple(MAZES)) -> dict[str, float]:
-    """Each maze's success rate of planner plus ``controller`` (`_gate_episodes`)."""
+         mazes: tuple[str, ...] = tuple(MAZES)) -> dict[str, GateResult]:
+    """Each maze's gate episodes with planner plus ``controller`` (`_gate_episodes`)."""
     return {maze: _gate_episodes(maze, controller, episodes, seed) for maze in mazes}
 
 
@@ -300,8 +318,10 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
     if not steps:
         raise DatasetError(f"no controller snapshots in {snapshots} (spot datasets "
                            f"train-behavior {CONTROLLER})")
-    rates = {step: gate(SnapshotPolicy(snapshots / f"step_{step:08d}.pt", CONTROLLER),
-                        episodes) for step in steps}
+    results = {step: gate(SnapshotPolicy(snapshots / f"step_{step:08d}.pt", CONTROLLER),
+                          episodes) for step in steps}
+    rates = {step: {maze: result.rate for maze, result in by_maze.items()}
+             for step, by_maze in results.items()}
 
     def passed(step: int) -> list[str]:
         return [maze for maze, rate in rates[step].items() if rate >= GATE]
@@ -316,6 +336,8 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
                 "for its datasets",
         "candidates": {str(step): rate for step, rate in rates.items()},
         "chosen": best, "passed": len(mazes) == len(MAZES), "mazes_passed": mazes,
+        "failures": {maze: {"failed": result.failed, "on_its_back": result.on_its_back}
+                     for maze, result in results[best].items()},
         "steps_trained": int(rows[-1]["step"])}
     if mazes:
         target = controller_path()

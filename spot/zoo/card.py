@@ -175,6 +175,14 @@ def _antmaze(manifest: dict) -> str:
         measured = ", ".join(f"{maze} {rate:.0%}" for maze, rate in rates.items())
         passed = gate["mazes_passed"]
         failed = [maze for maze in rates if maze not in passed]
+        failures = gate.get("failures", {})  # written since the gate counted them
+
+        def why(maze: str) -> str:
+            if maze not in failures:
+                return maze
+            count = failures[maze]
+            return (f"{maze} ({count['on_its_back']} of its {count['failed']} failed episodes "
+                    "ended with the ant on its back)")
         verdict = (f"Gate: {gate['rule']}. Best snapshot: step {gate['chosen']:,} of "
                    f"{gate['steps_trained']:,} ({measured}): ")
         if not passed or not controller:
@@ -182,8 +190,8 @@ def _antmaze(manifest: dict) -> str:
                         "cannot be made until a snapshot passes (train on).")
         else:
             verdict += (f"passed on {', '.join(passed)}, shipped as `{controller['file']}`"
-                        + (f"; below the gate on {', '.join(failed)}, whose datasets are not "
-                           "made." if failed else "."))
+                        + (f"; below the gate on {', '.join(map(why, failed))}, whose "
+                           "datasets are not made." if failed else "."))
     return f"""
 
 ## AntMaze
