@@ -375,9 +375,12 @@ def test_the_gate_ships_a_controller_for_the_mazes_it_passed(controller, tmp_pat
     controller.unlink()
     rates = iter([{"umaze": 0.7, "medium": 0.7, "large": 0.7},  # 30k: the best return first
                   {"umaze": 0.9, "medium": 0.85, "large": 0.4},  # 20k
-                  {"umaze": 0.95, "medium": 0.5, "large": 0.6}])  # 10k
+                  {"umaze": 0.95, "medium": 0.5, "large": 0.6},  # 10k
+                  {"umaze": 0.9, "medium": 0.8, "large": 0.4}])  # 20k again, fresh episodes
+    seeds = []
 
-    def gate(policy, episodes):  # of 20 episodes, a failed one in two ends on the ant's back
+    def gate(policy, episodes, seed=0):  # of 20 episodes, a failed one in two ends on its back
+        seeds.append(seed)
         return {maze: recipe.GateResult(rate, round(20 * (1 - rate)), round(10 * (1 - rate)))
                 for maze, rate in next(rates).items()}
 
@@ -385,6 +388,8 @@ def test_the_gate_ships_a_controller_for_the_mazes_it_passed(controller, tmp_pat
     entry = recipe.select_controller(episodes=2, candidates=3)
     assert entry["gate"]["chosen"] == 20_000 and entry["gate"]["passed"] is False
     assert entry["gate"]["mazes_passed"] == ["umaze", "medium"]
+    assert seeds == [0, 0, 0, recipe.CONFIRMATION_SEED]
+    assert entry["gate"]["confirmed"] == {"umaze": 0.9, "medium": 0.8, "large": 0.4}
     assert entry["policies"]["controller"]["mazes"] == ["umaze", "medium"] and controller.exists()
     assert zoo.unavailable("zoo/antmaze-medium-diverse", 2000) is None
     assert "40%" in zoo.unavailable("zoo/antmaze-large-play", 2000)
@@ -392,6 +397,20 @@ def test_the_gate_ships_a_controller_for_the_mazes_it_passed(controller, tmp_pat
             "gate on large (6 of its 12 failed episodes ended with the ant on its back), whose "
             "datasets are not made.") in _antmaze({"envs": {
                 "antmaze": entry}, "datasets": {}})
+
+
+def test_the_fresh_episodes_decide_the_gate_not_the_ones_a_snapshot_was_chosen_on(
+        controller, tmp_path, monkeypatch):
+    from spot.zoo import antmaze as recipe
+
+    _controller_run(controller, tmp_path, monkeypatch, (10_000,))
+    rates = iter([{"umaze": 0.9, "medium": 0.85, "large": 0.9},
+                  {"umaze": 0.9, "medium": 0.75, "large": 0.8}])
+    monkeypatch.setattr(recipe, "gate", lambda policy, episodes, seed=0: {
+        maze: recipe.GateResult(rate, 0, 0) for maze, rate in next(rates).items()})
+    entry = recipe.select_controller(episodes=2, candidates=1)
+    assert entry["gate"]["mazes_passed"] == ["umaze", "large"]
+    assert entry["policies"]["controller"]["gate"]["medium"] == 0.75
 
 
 def test_spot_trains_and_fine_tunes_on_zoo_antmaze_with_the_authors_settings(

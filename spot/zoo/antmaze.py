@@ -66,6 +66,7 @@ ACTION_NOISE = 0.2
 GATE = 0.8  # success rate on every maze a shipped controller reaches
 GATE_EPISODES = 50
 GATE_CANDIDATES = 5
+CONFIRMATION_SEED = 10_000  # the chosen snapshot's fresh gate episodes (the candidates': 0, 1, ...)
 COLLECTION_SEED = 3
 
 
@@ -306,10 +307,11 @@ def train_controller(steps: int | None = None, progress: bool = True, seed: int 
 
 def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CANDIDATES) -> dict:
     """Gate the controller run's best snapshots (by their 5-episode training return) on every
-    maze and ship the best: the one that passes (at least `GATE`) on the most mazes, then the
-    one with the highest lowest rate. It is shipped if it passes on any maze, and makes the
-    datasets of those mazes only (`unavailable`); the manifest records every candidate's
-    rates, shipped or not."""
+    maze, choose the best (the one passing, at least `GATE`, on the most mazes, then the one
+    with the highest lowest rate), and gate it again on fresh episodes: the best of several
+    candidates on the same episodes is flattered by its luck, the fresh rates are not, and they
+    decide. It is shipped if it passes on any maze, and makes the datasets of those mazes only
+    (`unavailable`); the manifest records every candidate's rates, shipped or not."""
     from spot.zoo.locomotion import _behavior_metrics, behavior_run_dir, best_snapshots
 
     rows = _behavior_metrics(CONTROLLER)
@@ -318,26 +320,31 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
     if not steps:
         raise DatasetError(f"no controller snapshots in {snapshots} (spot datasets "
                            f"train-behavior {CONTROLLER})")
-    results = {step: gate(SnapshotPolicy(snapshots / f"step_{step:08d}.pt", CONTROLLER),
-                          episodes) for step in steps}
-    rates = {step: {maze: result.rate for maze, result in by_maze.items()}
-             for step, by_maze in results.items()}
 
-    def passed(step: int) -> list[str]:
-        return [maze for maze, rate in rates[step].items() if rate >= GATE]
+    def policy(step: int) -> SnapshotPolicy:
+        return SnapshotPolicy(snapshots / f"step_{step:08d}.pt", CONTROLLER)
 
-    best = max(rates, key=lambda step: (len(passed(step)), min(rates[step].values())))
-    mazes = passed(best)
+    rates = {step: {maze: result.rate for maze, result in gate(policy(step), episodes).items()}
+             for step in steps}
+
+    def passed(step: int) -> int:
+        return sum(rate >= GATE for rate in rates[step].values())
+
+    best = max(rates, key=lambda step: (passed(step), min(rates[step].values())))
+    confirmed = gate(policy(best), episodes, seed=CONFIRMATION_SEED)
+    mazes = [maze for maze, result in confirmed.items() if result.rate >= GATE]
     manifest = read_manifest()
     entry = manifest["envs"].setdefault("antmaze", {})
     entry["gate"] = {
         "rule": f"planner plus controller (action noise {ACTION_NOISE}) from D4RL's evaluation "
                 f"start to its goal, {episodes} episodes a maze, at least {GATE:.0%} on a maze "
-                "for its datasets",
+                "for its datasets, measured on fresh episodes for the best candidate",
         "candidates": {str(step): rate for step, rate in rates.items()},
-        "chosen": best, "passed": len(mazes) == len(MAZES), "mazes_passed": mazes,
+        "chosen": best,
+        "confirmed": {maze: result.rate for maze, result in confirmed.items()},
+        "passed": len(mazes) == len(MAZES), "mazes_passed": mazes,
         "failures": {maze: {"failed": result.failed, "on_its_back": result.on_its_back}
-                     for maze, result in results[best].items()},
+                     for maze, result in confirmed.items()},
         "steps_trained": int(rows[-1]["step"])}
     if mazes:
         target = controller_path()
@@ -345,7 +352,7 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
         shutil.copyfile(snapshots / f"step_{best:08d}.pt", target)
         entry.setdefault("policies", {})["controller"] = {
             "file": str(target.relative_to(assets_dir())), "step": best,
-            "sha256": file_sha(target), "gate": rates[best], "mazes": mazes}
+            "sha256": file_sha(target), "gate": entry["gate"]["confirmed"], "mazes": mazes}
     write_manifest(manifest)
     return entry
 

@@ -170,9 +170,13 @@ def _antmaze(manifest: dict) -> str:
     if gate is None:
         verdict = "No controller has been gated yet (spot datasets select-controller)."
     else:
-        rates = gate["candidates"][str(gate["chosen"])]
+        selected = gate["candidates"][str(gate["chosen"])]
+        rates = gate.get("confirmed", selected)  # fresh episodes' rates, since they are taken
         rates = {maze: rates[maze] for maze in MAZES if maze in rates}  # the manifest sorts them
         measured = ", ".join(f"{maze} {rate:.0%}" for maze, rate in rates.items())
+        if "confirmed" in gate:
+            measured = (f"on fresh episodes {measured}; on the episodes it was chosen on "
+                        + ", ".join(f"{maze} {selected[maze]:.0%}" for maze in rates))
         passed = gate["mazes_passed"]
         failed = [maze for maze in rates if maze not in passed]
         failures = gate.get("failures", {})  # written since the gate counted them
