@@ -302,7 +302,22 @@ def test_a_generated_antmaze_file_is_d4rls_layout_and_recipe(controller):
         np.testing.assert_allclose(handle["observations"][:, 2:15], handle["infos/qpos"][:, 2:],
                                    atol=1e-6)
         assert handle["metadata/env_id"][()] == b"AntMaze_Medium-v5"
+        rows = slice(0, 2500, 61)
+        replay = [handle[key][rows] for key in ("infos/qpos", "infos/qvel", "actions",
+                                                "observations", "next_observations")]
     assert np.flatnonzero(timeouts).tolist() == [999, 1999]  # 1000-step episodes
+    # The evaluation env, set to a row's recorded state, sees the row's observation, and one
+    # step with its action gives its next observation: the file is the env the agents meet.
+    env = make_antmaze("medium")
+    env.reset(seed=0)
+    ant = env.unwrapped.ant_env
+    for qpos, qvel, action, observation, next_observation in zip(*replay, strict=True):
+        ant.set_state(qpos.astype(np.float64), qvel.astype(np.float64))
+        seen = np.concatenate([ant.data.qpos[:2] - env.origin, ant.data.qpos[2:15],
+                               ant.data.qvel[:14]])
+        np.testing.assert_allclose(seen, observation, atol=1e-5)
+        np.testing.assert_allclose(env.step(action)[0], next_observation, atol=1e-4)
+    env.close()
     # play: every commanded goal within 1 m (gymnasium-robotics' noise) of a hand-picked cell
     maze = MAZES["medium"]
     centres = np.array([maze.cell_xy(cell) for cell in PLAY_GOALS["medium"]])
