@@ -170,21 +170,19 @@ def _antmaze(manifest: dict) -> str:
     if gate is None:
         verdict = "No controller has been gated yet (spot datasets select-controller)."
     else:
-        selected = gate["candidates"][str(gate["chosen"])]
-        rates = gate.get("confirmed", selected)  # fresh episodes' rates, since they are taken
-        rates = {maze: rates[maze] for maze in MAZES if maze in rates}  # the manifest sorts them
-        measured = ", ".join(f"{maze} {rate:.0%}" for maze, rate in rates.items())
-        if "confirmed" in gate:
-            measured = (f"on fresh episodes {measured}; on the episodes it was chosen on "
-                        + ", ".join(f"{maze} {selected[maze]:.0%}" for maze in rates))
+        selected, rates = gate["candidates"][str(gate["chosen"])], gate["confirmed"]
+        mazes = [maze for maze in MAZES if maze in rates]  # the manifest sorts them
+
+        def listed(values: dict) -> str:
+            return ", ".join(f"{maze} {values[maze]:.0%}" for maze in mazes)
+
+        measured = (f"on fresh episodes {listed(rates)}; on the episodes it was chosen on "
+                    f"{listed(selected)}")
         passed = gate["mazes_passed"]
-        failed = [maze for maze in rates if maze not in passed]
-        failures = gate.get("failures", {})  # written since the gate counted them
+        failed = [maze for maze in mazes if maze not in passed]
 
         def why(maze: str) -> str:
-            if maze not in failures:
-                return maze
-            count = failures[maze]
+            count = gate["failures"][maze]
             return (f"{maze} ({count['on_its_back']} of its {count['failed']} failed episodes "
                     "ended with the ant on its back)")
         verdict = (f"Gate: {gate['rule']}. Best snapshot: step {gate['chosen']:,} of "
