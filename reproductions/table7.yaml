@@ -77,12 +77,12 @@ findings:
     - >
       AntMaze, zoo/antmaze-umaze (its episodes reach the evaluation goal in 91%): SPOT scores 0
       at every evaluation of both seeds over the profile's 50k steps, and 0 at every 25k steps
-      up to 150k in a longer run of seed 0 (runs/spot-antmaze-umaze-s0-11d10013, 10
-      episodes each), while BC on the same file reaches 60 at 50k steps and 20 to 80 from 75k
-      to 150k (runs/bc-antmaze-umaze-s0-24936856). SPOT's mean Q is still falling (-33 at 50k
-      steps, -40 at 100k, -43 at 150k; most rows are hundreds of steps from the goal, where -1 a step at
+      up to 150k in a longer run of seed 0 (runs/spot-antmaze-umaze-s0-11d10013, 10 episodes
+      each), while BC on the same file reaches 60 at 50k steps and 20 to 80 from 75k to 150k
+      (runs/bc-antmaze-umaze-s0-24936856). SPOT's mean Q is still falling (-33 at 50k steps, -40
+      at 100k, -43 at 150k; most rows are hundreds of steps from the goal, where -1 a step at
       discount 0.99 is worth nearly -100), so the goal's value has not yet reached the critic,
       and the actor, driven by the normalised Q term, walks 2 to 6 m from the start and stops
       without falling. The file is the evaluation env's: set to its recorded states, the env
-      reproduces its observations and next observations (a test checks it). 50k steps are 5%
-      of the paper's 1M; on AntMaze the quick profile checks the pipeline, not SPOT's level.
+      reproduces its observations and next observations (a test checks it). 50k steps are 5% of
+      the paper's 1M; on AntMaze the quick profile checks the pipeline, not SPOT's level.
