@@ -44,7 +44,7 @@ class Group:
             self.seconds += behavior[2] / self.fit_rate  # BehaviorConfig.steps
 
 
-def _family(cell: Cell) -> str:
+def _env(cell: Cell) -> str:
     """The env whose shapes price a cell's steps: its family's, or its AntMaze maze's."""
     from spot.envs import env_of
 
@@ -106,8 +106,9 @@ def tally(cells: list[Cell]) -> tuple[dict, Counter, Counter, dict[tuple, Group]
     for cell in runs.values():
         if cell.status in ("finished", "diverged"):
             continue
-        group = groups.setdefault((cell.method.key, _family(cell)),
-                                  Group(cell.method.key, _family(cell), config=cell.config))
+        env = _env(cell)
+        group = groups.setdefault((cell.method.key, env),
+                                  Group(cell.method.key, env, config=cell.config))
         group.runs += 1
         group.steps_left += cell.config["train"]["steps"] - _steps_logged(cell)
         behavior = _prefit(cell.config)

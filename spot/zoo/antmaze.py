@@ -271,7 +271,7 @@ def upside_down(qpos: np.ndarray) -> bool:
 def _gate_episodes(maze_name: str, controller: SnapshotPolicy, episodes: int,
                    seed: int) -> GateResult:
     """Planner plus controller, with the collection's noise, from D4RL's evaluation start to its
-    goal, under its time limit: the fraction of episodes that reach the goal."""
+    goal, under its time limit: the episodes that reach the goal, and how the others ended."""
     env = make_antmaze(maze_name)
     driver = MazeDriver(controller, MAZES[maze_name])
     rng = np.random.default_rng(seed)
@@ -365,9 +365,11 @@ def record(dataset_id: str, progress: bool = False) -> dict:
     return record_file(dataset_id, extra={"commanded_success_rate": commanded})
 
 
-def shipped_controller() -> dict:
-    """The manifest's entry of the shipped controller ({} if none)."""
-    return read_manifest()["envs"].get("antmaze", {}).get("policies", {}).get("controller", {})
+def shipped_controller(manifest: dict | None = None) -> dict:
+    """The entry of the shipped controller in ``manifest`` (the zoo's own by default; {} if
+    none)."""
+    manifest = read_manifest() if manifest is None else manifest
+    return manifest["envs"].get("antmaze", {}).get("policies", {}).get("controller", {})
 
 
 def unavailable(dataset_id: str, size: int | None = None) -> str | None:

@@ -149,9 +149,10 @@ of the expert snapshot, on the v5 environment.
 def _antmaze(manifest: dict) -> str:
     """The AntMaze datasets: each file's success rates, and the controller's gate."""
     from spot.antmaze import MAZES, maze_of
+    from spot.zoo.antmaze import shipped_controller
 
     entry = manifest["envs"].get("antmaze", {})
-    controller = entry.get("policies", {}).get("controller")
+    controller = shipped_controller(manifest)
     shipped = controller.get("mazes") if controller else None
     rows = []
     for level in ANTMAZE_LEVELS:
