@@ -206,10 +206,16 @@ GOAL_INPUT_LENGTH = 10.0
 # in 5 episodes. Minari's goal-reaching ant weighs progress by 10 (its training script's
 # forward_reward_scale).
 PROGRESS_SCALE = 10.0
-# Raised with every change to `AntGoal`'s reward or observation, so that a SAC run started on
-# the old one is not resumed on the new (`spot.envs.EnvInfo.version`): 1 progress weighted 1,
-# 2 weighted 10, 3 the input in the ant's heading frame.
-ANT_GOAL_VERSION = 3
+# D4RL's collection noise: N(0, 0.2) added to the controller's action, clipped to [-1, 1]. The
+# goal-reaching ant trains under it too (`AntGoal`): on gymnasium's ant (gear 150) it is five
+# times D4RL's in torque (gear 1, ctrlrange +-30), and the controller of version 3, trained
+# without it, fell on its back in most of the maze episodes it failed.
+ACTION_NOISE = 0.2
+# Raised with every change to `AntGoal`'s dynamics, reward or observation, so that a SAC run
+# started on the old one is not resumed on the new (`spot.envs.EnvInfo.version`): 1 progress
+# weighted 1, 2 weighted 10, 3 the input in the ant's heading frame, 4 the collection's action
+# noise applied by the env.
+ANT_GOAL_VERSION = 4
 
 
 def goal_input(xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -255,7 +261,9 @@ class AntGoal(gym.Wrapper):
     goal per second times `PROGRESS_SCALE`, plus Ant-v5's own healthy reward, control and
     contact costs; Ant-v5 ends an episode when the ant is unhealthy, the time limit (1000)
     otherwise. A goal reached (within 0.5 m) is replaced by a new one in the disk around the
-    ant, so one episode teaches many headings.
+    ant, so one episode teaches many headings. The action is applied with the datasets'
+    collection noise (`ACTION_NOISE`, drawn from the env's generator), so that the controller
+    learns to walk under the noise it collects with.
     """
 
     def __init__(self, env: gym.Env):
@@ -288,7 +296,9 @@ class AntGoal(gym.Wrapper):
 
     def step(self, action):
         before = float(np.linalg.norm(self.goal - self._xy()))
-        observation, _, terminated, truncated, info = self.env.step(action)
+        noise = ACTION_NOISE * self.np_random.standard_normal(np.shape(action))
+        observation, _, terminated, truncated, info = self.env.step(
+            np.clip(action + noise, -1.0, 1.0))
         after = float(np.linalg.norm(self.goal - self._xy()))
         progress = (before - after) / self.env.unwrapped.dt
         reward = (PROGRESS_SCALE * progress + info["reward_survive"] + info["reward_ctrl"]

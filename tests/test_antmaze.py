@@ -1,6 +1,8 @@
 """AntMaze evaluation with D4RL's semantics on gymnasium-robotics' AntMaze (`spot.antmaze`)."""
 from __future__ import annotations
 
+import copy
+
 import mujoco
 import numpy as np
 import pytest
@@ -120,6 +122,30 @@ def test_the_goal_reaching_ant_is_paid_for_progress_toward_its_goal():
         costs = info["reward_survive"] + info["reward_ctrl"] + info["reward_contact"]
         assert reward == pytest.approx(PROGRESS_SCALE * (before - after) / 0.05 + costs)
     assert PROGRESS_SCALE == 10.0
+    env.close()
+
+
+def test_the_goal_reaching_ant_walks_under_the_collections_action_noise(monkeypatch):
+    """The body gets the action plus N(0, 0.2) from the env's generator, clipped to [-1, 1]:
+    the noise the datasets are collected with (`spot.zoo.antmaze.MazeDriver`)."""
+    from spot.antmaze import ACTION_NOISE, make_ant_goal
+    from spot.zoo.antmaze import MazeDriver
+
+    env = make_ant_goal()
+    env.reset(seed=3)
+    applied = []
+    inner_step = env.env.step
+    monkeypatch.setattr(env.env, "step", lambda a: applied.append(np.copy(a)) or inner_step(a))
+    actions = [np.zeros(8)] * 200 + [np.full(8, 0.9)] * 20
+    expected = []
+    for action in actions:
+        generator = copy.deepcopy(env.np_random)
+        expected.append(np.clip(action + ACTION_NOISE * generator.standard_normal(8), -1, 1))
+        env.step(action)
+    np.testing.assert_allclose(applied, expected)
+    assert np.std(applied[:200]) == pytest.approx(0.2, abs=0.02)
+    assert np.max(applied[200:]) == 1.0  # clipped
+    assert MazeDriver.__init__.__defaults__ == (ACTION_NOISE,) and ACTION_NOISE == 0.2
     env.close()
 
 

@@ -45,7 +45,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from spot.antmaze import CELL_SIZE, GOAL_RADIUS, MAZES, Maze, controller_input, make_antmaze
+from spot.antmaze import (
+    ACTION_NOISE,
+    CELL_SIZE,
+    GOAL_RADIUS,
+    MAZES,
+    Maze,
+    controller_input,
+    make_antmaze,
+)
 from spot.data import zoo as files
 from spot.data.d4rl import write_d4rl_hdf5
 from spot.data.zoo import (
@@ -62,7 +70,6 @@ from spot.zoo.manifest import dataset_stats, file_sha, record_file, write_manife
 
 CONTROLLER = "ant-goal"  # the controller's env, and its SAC run's name under the zoo's cache
 EPISODE_STEPS = 1000
-ACTION_NOISE = 0.2
 GATE = 0.8  # success rate on every maze a shipped controller reaches
 GATE_EPISODES = 50
 GATE_CANDIDATES = 5
