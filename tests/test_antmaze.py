@@ -289,7 +289,8 @@ def _ship_controller(path, mazes):
 
     manifest = read_manifest()
     manifest["envs"].setdefault("antmaze", {})["policies"] = {"controller": {
-        "file": str(path.relative_to(assets_dir())), "sha256": file_sha(path), "mazes": mazes,
+        "file": str(path.relative_to(assets_dir())), "step": 950_000, "sha256": file_sha(path),
+        "mazes": mazes,
         "gate": {maze: 0.9 if maze in mazes else 0.4 for maze in MAZES}}}
     write_manifest(manifest)
 
@@ -445,6 +446,7 @@ def test_the_fresh_episodes_decide_the_gate_not_the_ones_a_snapshot_was_chosen_o
     from spot.zoo import antmaze as recipe
 
     _controller_run(controller, tmp_path, monkeypatch, (10_000,))
+    controller.unlink()
     rates = iter([{"umaze": 0.9, "medium": 0.85, "large": 0.9},
                   {"umaze": 0.9, "medium": 0.75, "large": 0.8}])
     monkeypatch.setattr(recipe, "gate", lambda policy, episodes, seed=0: {
@@ -452,6 +454,37 @@ def test_the_fresh_episodes_decide_the_gate_not_the_ones_a_snapshot_was_chosen_o
     entry = recipe.select_controller(episodes=2, candidates=1)
     assert entry["gate"]["mazes_passed"] == ["umaze", "large"]
     assert entry["policies"]["controller"]["gate"]["medium"] == 0.75
+
+
+def test_a_shipped_controller_is_replaced_only_by_one_passing_on_more_mazes(
+        controller, tmp_path, monkeypatch):
+    """The shipped controller's datasets go with it: a selection passing on no more mazes is
+    recorded, not shipped; one passing on more replaces it."""
+    from spot.data.zoo import read_manifest
+    from spot.zoo import antmaze as recipe
+    from spot.zoo.card import _antmaze
+
+    _ship_controller(controller, ["umaze", "medium"])
+    shipped = read_manifest()["envs"]["antmaze"]["policies"]["controller"]
+    _controller_run(controller, tmp_path, monkeypatch, (10_000,))
+    rates = {"umaze": 0.9, "medium": 0.5, "large": 0.9}
+    monkeypatch.setattr(recipe, "gate", lambda policy, episodes, seed=0: {
+        maze: recipe.GateResult(rates[maze], 0, 0) for maze in rates})
+    entry = recipe.select_controller(episodes=2, candidates=1)
+    assert entry["policies"]["controller"] == shipped
+    assert entry["not_shipped"]["mazes_passed"] == ["umaze", "large"]
+    assert "kept" in entry["not_shipped"]["why"] and "gate" not in entry
+    assert read_manifest()["envs"]["antmaze"] == entry
+    version = env_info("ant-goal").version
+    assert (f"A later selection, step 10,000 of 10,000, goal-reaching ant version {version} (on "
+            "fresh episodes umaze 90%, medium 50%, large 90%), was not shipped: it passed on 2 "
+            "maze(s), the shipped controller (step 950,000) on 2: kept.") in _antmaze(
+                {"envs": {"antmaze": entry}, "datasets": {}})
+    rates["medium"] = 0.8
+    entry = recipe.select_controller(episodes=2, candidates=1)
+    assert entry["policies"]["controller"]["mazes"] == ["umaze", "medium", "large"]
+    assert entry["policies"]["controller"]["env_version"] == version
+    assert entry["gate"]["passed"] is True and "not_shipped" not in entry
 
 
 def test_spot_trains_and_fine_tunes_on_zoo_antmaze_with_the_authors_settings(

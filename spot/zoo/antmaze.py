@@ -64,6 +64,7 @@ from spot.data.zoo import (
     read_manifest,
     zoo_path,
 )
+from spot.envs import env_info
 from spot.errors import DatasetError
 from spot.zoo.collect import SnapshotPolicy
 from spot.zoo.manifest import dataset_stats, file_sha, record_file, write_manifest
@@ -318,7 +319,9 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
     with the highest lowest rate), and gate it again on fresh episodes: the best of several
     candidates on the same episodes is flattered by its luck, the fresh rates are not, and they
     decide. It is shipped if it passes on any maze, and makes the datasets of those mazes only
-    (`unavailable`); the manifest records every candidate's rates, shipped or not."""
+    (`unavailable`); the manifest records every candidate's rates, shipped or not. A controller
+    already shipped is replaced only by one that passes on more mazes (its datasets go with
+    it); a selection that does not is recorded under ``not_shipped``."""
     from spot.zoo.locomotion import _behavior_metrics, behavior_run_dir, best_snapshots
 
     rows = _behavior_metrics(CONTROLLER)
@@ -342,10 +345,11 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
     mazes = [maze for maze, result in confirmed.items() if result.rate >= GATE]
     manifest = read_manifest()
     entry = manifest["envs"].setdefault("antmaze", {})
-    entry["gate"] = {
+    selection = {
         "rule": f"planner plus controller (action noise {ACTION_NOISE}) from D4RL's evaluation "
                 f"start to its goal, {episodes} episodes a maze, at least {GATE:.0%} on a maze "
                 "for its datasets, measured on fresh episodes for the best candidate",
+        "env_version": env_info(CONTROLLER).version,
         "candidates": {str(step): rate for step, rate in rates.items()},
         "chosen": best,
         "confirmed": {maze: result.rate for maze, result in confirmed.items()},
@@ -353,13 +357,25 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
         "failures": {maze: {"failed": result.failed, "on_its_back": result.on_its_back}
                      for maze, result in confirmed.items()},
         "steps_trained": int(rows[-1]["step"])}
+    shipped = shipped_controller(manifest)
+    if shipped and controller_path().is_file() and len(mazes) <= len(shipped["mazes"]):
+        # Its datasets were made with the shipped one: replacing it unmakes them all, worth it
+        # only for more mazes.
+        entry["not_shipped"] = selection | {
+            "why": f"passed on {len(mazes)} maze(s), the shipped controller (step "
+                   f"{shipped['step']:,}) on {len(shipped['mazes'])}: kept"}
+        write_manifest(manifest)
+        return entry
+    entry.pop("not_shipped", None)
+    entry["gate"] = selection
     if mazes:
         target = controller_path()
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(snapshots / f"step_{best:08d}.pt", target)
         entry.setdefault("policies", {})["controller"] = {
             "file": str(target.relative_to(assets_dir())), "step": best,
-            "sha256": file_sha(target), "gate": entry["gate"]["confirmed"], "mazes": mazes}
+            "env_version": selection["env_version"], "sha256": file_sha(target),
+            "gate": selection["confirmed"], "mazes": mazes}
     write_manifest(manifest)
     return entry
 

@@ -187,7 +187,7 @@ def _antmaze(manifest: dict) -> str:
             return (f"{maze} ({count['on_its_back']} of its {count['failed']} failed episodes "
                     "ended with the ant on its back)")
         verdict = (f"Gate: {gate['rule']}. Best snapshot: step {gate['chosen']:,} of "
-                   f"{gate['steps_trained']:,} ({measured}): ")
+                   f"{gate['steps_trained']:,}{_version(gate)} ({measured}): ")
         if not passed or not controller:
             verdict += ("below the gate on every maze, nothing shipped; the AntMaze datasets "
                         "cannot be made until a snapshot passes (train on).")
@@ -195,16 +195,28 @@ def _antmaze(manifest: dict) -> str:
             verdict += (f"passed on {', '.join(passed)}, shipped as `{controller['file']}`"
                         + (f"; below the gate on {', '.join(map(why, failed))}, whose "
                            "datasets are not made." if failed else "."))
+    later = entry.get("not_shipped")
+    if later is not None:
+        verdict += (f" A later selection, step {later['chosen']:,} of "
+                    f"{later['steps_trained']:,}{_version(later)} (on fresh episodes "
+                    + ", ".join(f"{maze} {rate:.0%}" for maze, rate in later["confirmed"].items())
+                    + f"), was not shipped: it {later['why']}.")
     return f"""
 
 ## AntMaze
 
 Made on gymnasium-robotics' AntMaze with D4RL's recipe (waypoint planner and goal-reaching
 ant, action noise 0.2, rewards relabelled against the evaluation goal; docs/datasets.md
-says where its ant differs from D4RL's). {verdict}
+says where its ant differs from D4RL's and what makes it fall). {verdict}
 
 {pd.DataFrame(rows).astype(object).fillna("").to_markdown(index=False)}
 """
+
+
+def _version(gate: dict) -> str:
+    """``, goal-reaching ant version N`` where the gate recorded it."""
+    version = gate.get("env_version")
+    return "" if version is None else f", goal-reaching ant version {version}"
 
 
 FIDELITY_REPORTS = REPRODUCTIONS.parent / "reports" / "fidelity"
