@@ -299,8 +299,12 @@ def cmd_datasets_select_controller(args: argparse.Namespace) -> int:
     from spot.zoo.antmaze import select_controller
 
     entry = select_controller(episodes=args.episodes)
-    print(json.dumps(entry["gate"], indent=2))
-    return 0 if entry["gate"]["mazes_passed"] else 1
+    # this run's selection, shipped or not
+    selection = entry["not_shipped"] if "not_shipped" in entry else entry["gate"]
+    print(json.dumps(selection, indent=2))
+    if "why" in selection:
+        print(f"spot: not shipped: it {selection['why']}", file=sys.stderr)
+    return 0 if selection["mazes_passed"] else 1
 
 
 def cmd_datasets_select(args: argparse.Namespace) -> int:

@@ -457,9 +457,12 @@ def test_the_fresh_episodes_decide_the_gate_not_the_ones_a_snapshot_was_chosen_o
 
 
 def test_a_shipped_controller_is_replaced_only_by_one_passing_on_more_mazes(
-        controller, tmp_path, monkeypatch):
+        controller, tmp_path, monkeypatch, capsys):
     """The shipped controller's datasets go with it: a selection passing on no more mazes is
     recorded, not shipped; one passing on more replaces it."""
+    import json
+
+    from spot.cli import main
     from spot.data.zoo import read_manifest
     from spot.zoo import antmaze as recipe
     from spot.zoo.card import _antmaze
@@ -480,6 +483,10 @@ def test_a_shipped_controller_is_replaced_only_by_one_passing_on_more_mazes(
             "fresh episodes umaze 90%, medium 50%, large 90%), was not shipped: it passed on 2 "
             "maze(s), the shipped controller (step 950,000) on 2: kept.") in _antmaze(
                 {"envs": {"antmaze": entry}, "datasets": {}})
+    assert main(["datasets", "select-controller", "--episodes", "2"]) == 0  # says so
+    out, err = capsys.readouterr()
+    assert json.loads(out)["mazes_passed"] == ["umaze", "large"]
+    assert "spot: not shipped: it passed on 2 maze(s)" in err
     rates["medium"] = 0.8
     entry = recipe.select_controller(episodes=2, candidates=1)
     assert entry["policies"]["controller"]["mazes"] == ["umaze", "medium", "large"]
