@@ -218,6 +218,12 @@ ACTION_NOISE = 0.2
 ANT_GOAL_VERSION = 4
 
 
+def noisy_action(action: np.ndarray, rng: np.random.Generator,
+                 noise: float = ACTION_NOISE) -> np.ndarray:
+    """``action`` plus N(0, ``noise``) from ``rng``, clipped to [-1, 1]: D4RL's collection."""
+    return np.clip(action + noise * rng.standard_normal(np.shape(action)), -1.0, 1.0)
+
+
 def goal_input(xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """The direction from ``xy`` to ``goal``, scaled to length 10."""
     offset = np.asarray(goal, dtype=np.float64) - xy
@@ -287,7 +293,7 @@ class AntGoal(gym.Wrapper):
 
     def episode_state(self) -> dict:
         """What a checkpoint of online training keeps beyond the simulator: the goal, and the
-        generator that draws the next."""
+        generator that draws the next goal and the action noise."""
         return {"goal": self.goal.copy(), "rng": self.np_random.bit_generator.state}
 
     def load_episode_state(self, state: dict) -> None:
@@ -296,9 +302,8 @@ class AntGoal(gym.Wrapper):
 
     def step(self, action):
         before = float(np.linalg.norm(self.goal - self._xy()))
-        noise = ACTION_NOISE * self.np_random.standard_normal(np.shape(action))
         observation, _, terminated, truncated, info = self.env.step(
-            np.clip(action + noise, -1.0, 1.0))
+            noisy_action(action, self.np_random))
         after = float(np.linalg.norm(self.goal - self._xy()))
         progress = (before - after) / self.env.unwrapped.dt
         reward = (PROGRESS_SCALE * progress + info["reward_survive"] + info["reward_ctrl"]

@@ -629,7 +629,9 @@ def build_parser() -> argparse.ArgumentParser:
     controller = datasets_commands.add_parser(
         "select-controller", help="gate the AntMaze controller's best snapshots on every maze "
                                   "and ship the best; it makes the datasets of each maze where "
-                                  "it reaches the goal in 80%% of episodes")
+                                  "it reaches the goal in 80%% of episodes. A shipped controller "
+                                  "is replaced only by one passing on more mazes. Exit 1 when "
+                                  "the selection passes on no maze")
     controller.add_argument("--episodes", type=int, default=50, help="episodes a maze")
     controller.set_defaults(func=cmd_datasets_select_controller)
     verify = datasets_commands.add_parser(

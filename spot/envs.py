@@ -37,8 +37,8 @@ class EnvInfo:
     act_dim: int
     max_action: float = 1.0
     max_episode_steps: int = 1000
-    # The suite's version of an env whose reward or observation is its own (``ant-goal``): an
-    # online run records it and refuses to resume on another (`spot.train`).
+    # The suite's version of an env whose dynamics, reward or observation are its own
+    # (``ant-goal``): an online run records it and refuses to resume on another (`spot.train`).
     version: int = 0
 
 

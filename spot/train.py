@@ -125,8 +125,8 @@ def _check_env_version(path: Path, env: str, recorded: int | None) -> None:
     version = env_info(env).version
     if recorded is not None and recorded != version:
         raise SpotError(f"{path}: a run on version {recorded} of env {env}, which is now "
-                        f"version {version} (its reward or observation changed); move the run "
-                        "directory away to start over")
+                        f"version {version} (its dynamics, reward or observation changed); move "
+                        "the run directory away to start over")
 
 
 # What every resume checkpoint holds (a checkpoint is a zip file of torch records).

@@ -129,7 +129,6 @@ def test_the_goal_reaching_ant_walks_under_the_collections_action_noise(monkeypa
     """The body gets the action plus N(0, 0.2) from the env's generator, clipped to [-1, 1]:
     the noise the datasets are collected with (`spot.zoo.antmaze.MazeDriver`)."""
     from spot.antmaze import ACTION_NOISE, make_ant_goal
-    from spot.zoo.antmaze import MazeDriver
 
     env = make_ant_goal()
     env.reset(seed=3)
@@ -145,7 +144,7 @@ def test_the_goal_reaching_ant_walks_under_the_collections_action_noise(monkeypa
     np.testing.assert_allclose(applied, expected)
     assert np.std(applied[:200]) == pytest.approx(0.2, abs=0.02)
     assert np.max(applied[200:]) == 1.0  # clipped
-    assert MazeDriver.__init__.__defaults__ == (ACTION_NOISE,) and ACTION_NOISE == 0.2
+    assert ACTION_NOISE == 0.2
     env.close()
 
 
@@ -282,16 +281,18 @@ def controller(tmp_path, monkeypatch):
     return path
 
 
-def _ship_controller(path, mazes):
-    """The manifest's record of a controller that passed the gate on ``mazes``."""
+def _ship_controller(path, mazes, step=950_000):
+    """The manifest's record of a controller that passed the gate on ``mazes`` (``step``
+    None: a record without it)."""
     from spot.data.zoo import assets_dir, read_manifest
     from spot.zoo.manifest import file_sha, write_manifest
 
     manifest = read_manifest()
     manifest["envs"].setdefault("antmaze", {})["policies"] = {"controller": {
-        "file": str(path.relative_to(assets_dir())), "step": 950_000, "sha256": file_sha(path),
-        "mazes": mazes,
+        "file": str(path.relative_to(assets_dir())), "sha256": file_sha(path), "mazes": mazes,
         "gate": {maze: 0.9 if maze in mazes else 0.4 for maze in MAZES}}}
+    if step is not None:
+        manifest["envs"]["antmaze"]["policies"]["controller"]["step"] = step
     write_manifest(manifest)
 
 
@@ -354,9 +355,9 @@ def test_a_generated_antmaze_file_is_d4rls_layout_and_recipe(controller):
     assert len(data.load("zoo/antmaze-medium-play", size=2500)) == 2500 - 2 - 1
 
 
-def _controller_run(controller, tmp_path, monkeypatch, steps) -> None:
+def _controller_run(controller, tmp_path, monkeypatch, steps, env_version=None) -> None:
     """A controller SAC run in a temporary cache: ``controller`` as its snapshot at each of
-    ``steps``, ranked by step in its metrics."""
+    ``steps``, ranked by step in its metrics (and a checkpoint recording ``env_version``)."""
     import csv
     import shutil
 
@@ -371,6 +372,10 @@ def _controller_run(controller, tmp_path, monkeypatch, steps) -> None:
         for step in steps:
             shutil.copy(controller, snapshots / f"step_{step:08d}.pt")
             writer.writerow([step, 0, step / 1000, step / 1000])
+    if env_version is not None:
+        import torch
+
+        torch.save({"env_version": env_version}, snapshots.parent / "checkpoint.pt")
 
 
 def test_the_gate_refuses_a_controller_that_does_not_reach_the_goals(controller, tmp_path,
@@ -458,40 +463,62 @@ def test_the_fresh_episodes_decide_the_gate_not_the_ones_a_snapshot_was_chosen_o
 
 def test_a_shipped_controller_is_replaced_only_by_one_passing_on_more_mazes(
         controller, tmp_path, monkeypatch, capsys):
-    """The shipped controller's datasets go with it: a selection passing on no more mazes is
-    recorded, not shipped; one passing on more replaces it."""
+    """The shipped controller's datasets go with it: a selection passing on no superset of its
+    mazes is recorded, not shipped; one passing on more replaces it, and the manifest's records
+    of the AntMaze files the old one made go; a cached file it made is refused by name."""
     import json
 
+    import torch
+
     from spot.cli import main
-    from spot.data.zoo import read_manifest
+    from spot.data.d4rl import write_d4rl_hdf5
+    from spot.data.zoo import read_manifest, zoo_path
+    from spot.sac import TanhGaussianActor
     from spot.zoo import antmaze as recipe
     from spot.zoo.card import _antmaze
+    from spot.zoo.manifest import file_sha, write_manifest
 
-    _ship_controller(controller, ["umaze", "medium"])
+    _ship_controller(controller, ["umaze", "medium"], step=None)  # a record without its step
+    manifest = read_manifest()
+    manifest["datasets"]["zoo/antmaze-umaze"] = {"rows": 10}
+    manifest["datasets"]["zoo/hopper-medium"] = {"rows": 10}
+    write_manifest(manifest)
     shipped = read_manifest()["envs"]["antmaze"]["policies"]["controller"]
-    _controller_run(controller, tmp_path, monkeypatch, (10_000,))
+    torch.manual_seed(1)
+    snapshot = tmp_path / "snapshot.pt"  # another actor than the shipped one
+    torch.save(TanhGaussianActor(1, 29, 8, 1.0).state_dict(), snapshot)
+    _controller_run(snapshot, tmp_path, monkeypatch, (10_000,), env_version=3)
+    made = zoo_path("zoo/antmaze-umaze", 2000)
+    write_d4rl_hdf5(made, {"observations": np.zeros((2, 29))},
+                    {"controller_sha256": shipped["sha256"]})
+    assert recipe.unavailable("zoo/antmaze-umaze", 2000) is None
     rates = {"umaze": 0.9, "medium": 0.5, "large": 0.9}
     monkeypatch.setattr(recipe, "gate", lambda policy, episodes, seed=0: {
         maze: recipe.GateResult(rates[maze], 0, 0) for maze in rates})
+
     entry = recipe.select_controller(episodes=2, candidates=1)
-    assert entry["policies"]["controller"] == shipped
+    assert entry["policies"]["controller"] == shipped and file_sha(controller) == shipped["sha256"]
     assert entry["not_shipped"]["mazes_passed"] == ["umaze", "large"]
-    assert "kept" in entry["not_shipped"]["why"] and "gate" not in entry
+    assert entry["not_shipped"]["env_version"] == 3 and "gate" not in entry
     assert read_manifest()["envs"]["antmaze"] == entry
-    version = env_info("ant-goal").version
-    assert (f"A later selection, step 10,000 of 10,000, goal-reaching ant version {version} (on "
-            "fresh episodes umaze 90%, medium 50%, large 90%), was not shipped: it passed on 2 "
-            "maze(s), the shipped controller (step 950,000) on 2: kept.") in _antmaze(
-                {"envs": {"antmaze": entry}, "datasets": {}})
+    assert ("A later selection, step 10,000 of 10,000, goal-reaching ant version 3 (on fresh "
+            "episodes umaze 90%, medium 50%, large 90%), was not shipped: it passed on umaze, "
+            "large; the shipped controller (umaze, medium) is kept.") in _antmaze(
+                {"envs": json.loads(json.dumps(read_manifest()["envs"], sort_keys=True)),
+                 "datasets": {}})
     assert main(["datasets", "select-controller", "--episodes", "2"]) == 0  # says so
     out, err = capsys.readouterr()
     assert json.loads(out)["mazes_passed"] == ["umaze", "large"]
-    assert "spot: not shipped: it passed on 2 maze(s)" in err
+    assert "spot: not shipped: it passed on umaze, large; the shipped controller" in err
+
     rates["medium"] = 0.8
     entry = recipe.select_controller(episodes=2, candidates=1)
     assert entry["policies"]["controller"]["mazes"] == ["umaze", "medium", "large"]
-    assert entry["policies"]["controller"]["env_version"] == version
+    assert entry["policies"]["controller"]["env_version"] == 3
+    assert file_sha(controller) == file_sha(snapshot) == entry["policies"]["controller"]["sha256"]
     assert entry["gate"]["passed"] is True and "not_shipped" not in entry
+    assert list(read_manifest()["datasets"]) == ["zoo/hopper-medium"]
+    assert "made with another AntMaze controller" in recipe.unavailable("zoo/antmaze-umaze", 2000)
 
 
 def test_spot_trains_and_fine_tunes_on_zoo_antmaze_with_the_authors_settings(
@@ -540,7 +567,8 @@ def test_the_goal_reaching_ants_sac_run_resumes_as_if_never_stopped(tmp_path):
 
 def test_a_controller_run_is_not_resumed_on_a_changed_goal_reaching_ant(tmp_path, monkeypatch):
     """A checkpoint records the env's version (`ANT_GOAL_VERSION`); after a change to the
-    ant's reward or observation, resuming names both versions instead of training on."""
+    ant's dynamics, reward or observation, resuming names both versions instead of training
+    on."""
     import dataclasses
 
     import spot.envs
@@ -620,4 +648,4 @@ def test_an_antmaze_file_is_recorded_verified_and_on_the_card(controller, tmp_pa
     assert verify() == []
     card = card_markdown()
     assert "## AntMaze" in card and "| zoo/antmaze-umaze " in card
-    assert "No controller has been gated yet" in card
+    assert "Shipped: `policies/antmaze-controller.pt`, for umaze, medium, large." in card

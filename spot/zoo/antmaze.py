@@ -53,6 +53,7 @@ from spot.antmaze import (
     Maze,
     controller_input,
     make_antmaze,
+    noisy_action,
 )
 from spot.data import zoo as files
 from spot.data.d4rl import write_d4rl_hdf5
@@ -64,7 +65,6 @@ from spot.data.zoo import (
     read_manifest,
     zoo_path,
 )
-from spot.envs import env_info
 from spot.errors import DatasetError
 from spot.zoo.collect import SnapshotPolicy
 from spot.zoo.manifest import dataset_stats, file_sha, record_file, write_manifest
@@ -180,9 +180,7 @@ class MazeDriver:
     def __call__(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         xy = np.asarray(observation[:2], dtype=np.float64)
         inputs = controller_input(observation[2:], xy, self.planner.waypoint(xy, rng))
-        noise = self.noise * rng.standard_normal(self.controller.info.act_dim)
-        action = self.controller.mode(inputs) + noise
-        return np.clip(action, -1.0, 1.0).astype(np.float32)
+        return noisy_action(self.controller.mode(inputs), rng, self.noise).astype(np.float32)
 
 
 def controller_path() -> Path:
@@ -320,8 +318,9 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
     candidates on the same episodes is flattered by its luck, the fresh rates are not, and they
     decide. It is shipped if it passes on any maze, and makes the datasets of those mazes only
     (`unavailable`); the manifest records every candidate's rates, shipped or not. A controller
-    already shipped is replaced only by one that passes on more mazes (its datasets go with
-    it); a selection that does not is recorded under ``not_shipped``."""
+    already shipped is replaced only by one that passes on a superset of its mazes (the
+    manifest's records of the AntMaze files it made go with it); a selection that does not is
+    recorded under ``not_shipped``."""
     from spot.zoo.locomotion import _behavior_metrics, behavior_run_dir, best_snapshots
 
     rows = _behavior_metrics(CONTROLLER)
@@ -349,7 +348,7 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
         "rule": f"planner plus controller (action noise {ACTION_NOISE}) from D4RL's evaluation "
                 f"start to its goal, {episodes} episodes a maze, at least {GATE:.0%} on a maze "
                 "for its datasets, measured on fresh episodes for the best candidate",
-        "env_version": env_info(CONTROLLER).version,
+        "env_version": _run_env_version(),
         "candidates": {str(step): rate for step, rate in rates.items()},
         "chosen": best,
         "confirmed": {maze: result.rate for maze, result in confirmed.items()},
@@ -358,14 +357,22 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
                      for maze, result in confirmed.items()},
         "steps_trained": int(rows[-1]["step"])}
     shipped = shipped_controller(manifest)
-    if shipped and controller_path().is_file() and len(mazes) <= len(shipped["mazes"]):
-        # Its datasets were made with the shipped one: replacing it unmakes them all, worth it
-        # only for more mazes.
+    if shipped and not controller_path().is_file():  # a record of nothing: not shipped
+        del entry["policies"]["controller"]
+        shipped = {}
+    kept = shipped.get("mazes", [])
+    if shipped and not set(mazes) > set(kept):
+        # Its datasets were made with the shipped one: replacing it unmakes them, worth it only
+        # for a superset of its mazes.
+        step = f"step {shipped['step']:,}: " if "step" in shipped else ""
         entry["not_shipped"] = selection | {
-            "why": f"passed on {len(mazes)} maze(s), the shipped controller (step "
-                   f"{shipped['step']:,}) on {len(shipped['mazes'])}: kept"}
+            "why": f"passed on {', '.join(mazes) or 'no maze'}; the shipped controller "
+                   f"({step}{', '.join(kept) or 'no maze'}) is kept"}
         write_manifest(manifest)
         return entry
+    if shipped:  # the files recorded were made with the one replaced
+        for dataset_id in [d for d in manifest["datasets"] if d.startswith("zoo/antmaze-")]:
+            del manifest["datasets"][dataset_id]
     entry.pop("not_shipped", None)
     entry["gate"] = selection
     if mazes:
@@ -378,6 +385,18 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
             "gate": selection["confirmed"], "mazes": mazes}
     write_manifest(manifest)
     return entry
+
+
+def _run_env_version() -> int | None:
+    """The goal-reaching ant's version the controller run trained on (its checkpoint's record;
+    None without one)."""
+    from spot.zoo.locomotion import behavior_run_dir
+
+    checkpoint = behavior_run_dir(CONTROLLER) / "checkpoint.pt"
+    if not checkpoint.is_file():
+        return None
+    return torch.load(checkpoint, map_location="cpu", weights_only=False,
+                      mmap=True).get("env_version")
 
 
 def record(dataset_id: str, progress: bool = False) -> dict:
@@ -398,8 +417,9 @@ def shipped_controller(manifest: dict | None = None) -> dict:
 def unavailable(dataset_id: str, size: int | None = None) -> str | None:
     """Why ``dataset_id`` cannot be made here (None: it is cached, or the shipped controller
     passed the gate on its maze)."""
-    if zoo_path(dataset_id, size).is_file():
-        return None
+    path = zoo_path(dataset_id, size)
+    if path.is_file():
+        return _made_with_another_controller(path)
     if not controller_path().is_file():
         return (f"no AntMaze controller in the zoo yet (spot datasets train-behavior "
                 f"{CONTROLLER}, then spot datasets select-controller)")
@@ -412,6 +432,22 @@ def unavailable(dataset_id: str, size: int | None = None) -> str | None:
         "has no gate result for it in the manifest")
     return (f"the zoo's AntMaze controller failed the gate on the {maze} maze ({measured}; "
             f"the gate is {GATE:.0%}): train on and select again")
+
+
+def _made_with_another_controller(path: Path) -> str | None:
+    """Why a cached file is not the shipped controller's (None: it is, or none is shipped)."""
+    shipped = shipped_controller()
+    if "sha256" not in shipped:
+        return None
+    with h5py.File(path, "r") as handle:
+        made_with = handle.get("metadata/controller_sha256")
+        made_with = made_with[()] if made_with is not None else None
+    if isinstance(made_with, bytes):
+        made_with = made_with.decode()
+    if made_with == shipped["sha256"]:
+        return None
+    return (f"{path} was made with another AntMaze controller than the one shipped; delete it "
+            "to generate it again")
 
 
 def generate(dataset_id: str, size: int | None = None, progress: bool = True) -> Path:

@@ -167,20 +167,20 @@ def _antmaze(manifest: dict) -> str:
             "episodes reaching their commanded goal":
                 f"{_fmt(100 * stats['commanded_success_rate'])}%"
                 if "commanded_success_rate" in stats else "—"})
+    def listed(values: dict) -> str:  # in the mazes' order (the manifest sorts its keys)
+        return ", ".join(f"{maze} {values[maze]:.0%}" for maze in MAZES if maze in values)
+
     gate = entry.get("gate")
     if gate is None:
-        verdict = "No controller has been gated yet (spot datasets select-controller)."
+        verdict = ("No controller has been gated yet (spot datasets select-controller)."
+                   if not controller else
+                   f"Shipped: `{controller['file']}`, for {', '.join(shipped)}.")
     else:
         selected, rates = gate["candidates"][str(gate["chosen"])], gate["confirmed"]
-        mazes = [maze for maze in MAZES if maze in rates]  # the manifest sorts them
-
-        def listed(values: dict) -> str:
-            return ", ".join(f"{maze} {values[maze]:.0%}" for maze in mazes)
-
         measured = (f"on fresh episodes {listed(rates)}; on the episodes it was chosen on "
                     f"{listed(selected)}")
         passed = gate["mazes_passed"]
-        failed = [maze for maze in mazes if maze not in passed]
+        failed = [maze for maze in MAZES if maze in rates and maze not in passed]
 
         def why(maze: str) -> str:
             count = gate["failures"][maze]
@@ -199,8 +199,7 @@ def _antmaze(manifest: dict) -> str:
     if later is not None:
         verdict += (f" A later selection, step {later['chosen']:,} of "
                     f"{later['steps_trained']:,}{_version(later)} (on fresh episodes "
-                    + ", ".join(f"{maze} {rate:.0%}" for maze, rate in later["confirmed"].items())
-                    + f"), was not shipped: it {later['why']}.")
+                    f"{listed(later['confirmed'])}), was not shipped: it {later['why']}.")
     return f"""
 
 ## AntMaze
