@@ -80,16 +80,17 @@ findings:
       up to 150k in a longer run of seed 0 (runs/spot-antmaze-umaze-s0-11d10013, 10 episodes
       each), while BC on the same file reaches 60 at 50k steps and 20 to 80 from 75k to 150k
       (runs/bc-antmaze-umaze-s0-24936856). SPOT's mean Q is still falling (-33 at 50k steps, -40
-      at 100k, -43 at 150k). At 150k its critic ranks the data fairly (Q of the data's actions
-      against their discounted Monte-Carlo return in the file, 4,096 rows: correlation 0.76),
+      at 100k, -43 at 150k). At 150k its critic tells the goal's end from the start's (Q of
+      the data's actions against their discounted Monte-Carlo return in the file, 4,096 rows:
+      correlation 0.76 over all, 0.53 within 1 m of the goal and 0.55 on the start's arm),
       but the value of the goal has not reached the start: within 1 m of the goal (half the
       rows, as the ants stay there once they reach it) Q is -16 against a return of -24, on the
       start's arm 9 to 12 m from it -96 against -87, near the floor of -100 that a goal never
       reached is worth at discount 0.99. Q hardly varies with the action (on the same rows, the
       mean Q of the data's actions, the policy's and the zero action: -42.4, -41.9, -42.5); at
       the policy's actions the normalised Q term's action gradient and the density penalty's
-      are the same size (0.035 and 0.037 a row), its actions sit nearer the VAE's mode than the data's own
-      (negative ELBO 0.09 against 0.16), and the ant walks 2 to 6 m from the start and stops
-      without falling. The file is the evaluation env's: set to its recorded states, the env
+      are the same size (0.035 and 0.037 a row), its actions sit nearer the VAE's mode than
+      the data's own (negative ELBO 0.09 against 0.16), and the ant walks 2 to 6 m from the
+      start and stops without falling. The file is the evaluation env's: set to its recorded states, the env
       reproduces its observations and next observations (a test checks it). 50k steps are 5% of
       the paper's 1M; on AntMaze the quick profile checks the pipeline, not SPOT's level.
