@@ -630,8 +630,8 @@ def build_parser() -> argparse.ArgumentParser:
         "select-controller", help="gate the AntMaze controller's best snapshots on every maze "
                                   "and ship the best; it makes the datasets of each maze where "
                                   "it reaches the goal in 80%% of episodes. A shipped controller "
-                                  "is replaced only by one passing on more mazes. Exit 1 when "
-                                  "the selection passes on no maze")
+                                  "is replaced only by one passing on a superset of its mazes. "
+                                  "Exit 1 when the selection passes on no maze")
     controller.add_argument("--episodes", type=int, default=50, help="episodes a maze")
     controller.set_defaults(func=cmd_datasets_select_controller)
     verify = datasets_commands.add_parser(

@@ -31,7 +31,8 @@ def one_line(error: BaseException) -> str:
     return " ".join(str(error).split()) or type(error).__name__
 
 
-def _scalar(value):
+def metadata_scalar(value):
+    """An HDF5 metadata scalar as Python: bytes decoded, numpy scalars unwrapped."""
     if isinstance(value, bytes):
         return value.decode(errors="replace")
     if isinstance(value, np.generic):
@@ -68,7 +69,7 @@ def read_d4rl_hdf5(path: str | Path) -> tuple[Rows, dict]:
             if "metadata" in handle and isinstance(handle["metadata"], h5py.Group):
                 def collect(name, node):
                     if isinstance(node, h5py.Dataset) and node.shape == ():
-                        metadata[name] = _scalar(node[()])
+                        metadata[name] = metadata_scalar(node[()])
                 handle["metadata"].visititems(collect)
     except HDF5_ERRORS as error:
         where = f"key '{key}' cannot be read" if key else "damaged HDF5 file"
@@ -176,7 +177,7 @@ def d4rl_file_dataset_name(path: Path) -> str:
         with h5py.File(path, "r") as handle:
             node = handle.get("metadata/dataset_id")
             if isinstance(node, h5py.Dataset) and node.shape == ():
-                return str(_scalar(node[()]))
+                return str(metadata_scalar(node[()]))
     except HDF5_ERRORS:
         pass  # loading the file says what is wrong with it
     return name_from_file(path)

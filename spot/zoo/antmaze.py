@@ -56,7 +56,7 @@ from spot.antmaze import (
     noisy_action,
 )
 from spot.data import zoo as files
-from spot.data.d4rl import write_d4rl_hdf5
+from spot.data.d4rl import metadata_scalar, write_d4rl_hdf5
 from spot.data.zoo import (
     RECIPE_VERSION,
     assets_dir,
@@ -441,9 +441,7 @@ def _made_with_another_controller(path: Path) -> str | None:
         return None
     with h5py.File(path, "r") as handle:
         made_with = handle.get("metadata/controller_sha256")
-        made_with = made_with[()] if made_with is not None else None
-    if isinstance(made_with, bytes):
-        made_with = made_with.decode()
+        made_with = metadata_scalar(made_with[()]) if made_with is not None else None
     if made_with == shipped["sha256"]:
         return None
     return (f"{path} was made with another AntMaze controller than the one shipped; delete it "

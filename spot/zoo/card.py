@@ -148,7 +148,7 @@ of the expert snapshot, on the v5 environment.
 
 def _antmaze(manifest: dict) -> str:
     """The AntMaze datasets: each file's success rates, and the controller's gate."""
-    from spot.antmaze import MAZES, maze_of
+    from spot.antmaze import ACTION_NOISE, MAZES, maze_of
     from spot.zoo.antmaze import shipped_controller
 
     entry = manifest["envs"].get("antmaze", {})
@@ -205,7 +205,7 @@ def _antmaze(manifest: dict) -> str:
 ## AntMaze
 
 Made on gymnasium-robotics' AntMaze with D4RL's recipe (waypoint planner and goal-reaching
-ant, action noise 0.2, rewards relabelled against the evaluation goal; docs/datasets.md
+ant, action noise {ACTION_NOISE}, rewards relabelled against the evaluation goal; docs/datasets.md
 says where its ant differs from D4RL's and what makes it fall). {verdict}
 
 {pd.DataFrame(rows).astype(object).fillna("").to_markdown(index=False)}
