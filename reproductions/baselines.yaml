@@ -74,6 +74,17 @@ findings:
       weak on the zoo's file: `reports/spot_lambda/quick/` has lambda 1.0 at 55.2 ± 7.2
       against the released 39.9 ± 13.4 (100k steps).
     - >
+      PLAS and BEAR on hopper-medium end far above the data (46.1) and above the paper's
+      numbers for them on D4RL's file after 1M steps (Table 8 at the same knobs: PLAS 55.0 ±
+      3.2, BEAR 51.9 ± 2.8): PLAS 96.5 and 68.1, BEAR 82.4 and 75.4 at 50k steps. Checked in
+      their metrics: no single lucky evaluation (BEAR's seeds scored 71 to 82 at each of the
+      last three, PLAS's seed 0 76 to 96), but all four rose through the run, from 18 to 47 at
+      10k to 30k steps, with their mean Q still rising at the end (266 to 284 at 50k, up 3 to
+      4 over the last 5k steps), so the whole-run means (48.0 and 43.0) are near the data. BEAR's dual
+      sits at its clamp the whole run (alpha = e^10 from 10k steps on) with the MMD at 0.13 to
+      0.16 against its eps of 0.05: the constraint is as tight as the clamp lets it be and
+      never met. Not checked: whether the scores hold to 1M steps, where the paper's are taken.
+    - >
       BC on halfcheetah-medium-replay (2.3 against the data's 17.5; D4RL's BC 36.6): the
       cheetah stands still at every evaluation while the loss has settled. The zoo's file is
       80k rows (D4RL's 202k) whose first quarter is the SAC run's random start (reward per row
