@@ -457,7 +457,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--log-every", type=int, default=1000)
     train.add_argument("--device", default="cpu")
     train.add_argument("--precision", default="fp32", choices=PRECISIONS,
-                       help="bf16: updates under bfloat16 autocast (opt-in; needs AMX or a GPU)")
+                       help="bf16: updates under bfloat16 autocast (opt-in; fast only with AMX, "
+                            "AVX512-BF16 or a GPU)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override an algorithm hyperparameter, e.g. --set alpha=5")
     train.add_argument("--variant", help="an algorithm variant, e.g. SPOT's no_qnorm")
