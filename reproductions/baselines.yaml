@@ -23,6 +23,10 @@ methods:
   - {key: bear, algo: bear, label: BEAR}
   - {key: cql, algo: cql, label: CQL}
   - {key: bc, algo: bc, label: BC}
+# The measured constraint strength of every run (spot.support), with Table 8's settings: the
+# runs at each method's default knob are the same run directories in both specs, and a run's
+# checkpoint (which the measurement reads) stays on the machine that trained it.
+support: {states: 10000, samples: 100}
 datasets:
   - hopper-medium
   - halfcheetah-medium-replay

@@ -145,6 +145,18 @@ def test_table8_and_figure7_share_the_runs_of_the_default_knob():
     assert dirs("figure7", "spot_l1", rows) == dirs("table7", "spot", rows)
 
 
+def test_the_baselines_measure_their_runs_as_table8_does():
+    """A shared run's support.json, written by whichever spec trained it, serves both: the
+    baselines spec measures with Table 8's settings in each profile (a checkpoint stays on
+    the machine that trained the run, so the measurement happens there)."""
+    from spot.support import settings_for
+
+    table8, baselines = load_spec("table8"), load_spec("baselines")
+    for profile in ("quick", "paper"):
+        assert (settings_for(baselines.support, baselines.profile(profile)).identity()
+                == settings_for(table8.support, table8.profile(profile)).identity())
+
+
 def test_a_method_s_trainer_settings_reach_its_runs_alone(grid):
     from spot.sweep import expand
 
