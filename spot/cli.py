@@ -565,7 +565,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench_commands = bench.add_subparsers(dest="bench_command", required=True)
     step = bench_commands.add_parser("train-step", help="gradient steps per second")
     step.add_argument("--algo", required=True, help="an algorithm, or vae (behaviour model)")
-    step.add_argument("--env", default="halfcheetah", help="shapes of this environment")
+    step.add_argument("--env", default="halfcheetah",
+                      help="shapes of this environment (hopper, antmaze-umaze, ...)")
     step.add_argument("--members", type=int, default=1)
     step.add_argument("--steps", type=int, default=1000)
     step.add_argument("--warmup", type=int, default=50)

@@ -93,9 +93,10 @@ def env_info(env: str | None) -> EnvInfo:
     if env in ANTMAZE_ENVS:
         return ANTMAZE_ENVS[env]
     if env == "antmaze":
-        raise SpotError("an AntMaze dataset whose name does not say its maze (umaze, medium, "
-                        "large) has no evaluation env; name the file after its D4RL id "
-                        "(antmaze-umaze-v2.hdf5)")
+        raise SpotError("'antmaze' does not say its maze: an environment is antmaze-umaze, "
+                        "antmaze-medium or antmaze-large, and an AntMaze file whose name does "
+                        "not say its maze has no evaluation env (name it after its D4RL id, "
+                        "antmaze-umaze-v2.hdf5)")
     known = ", ".join([*ENVS, *ANTMAZE_ENVS])
     raise SpotError(f"no evaluation environment for {env!r}; known: {known}")
 
