@@ -84,9 +84,9 @@ findings:
       their metrics: no single lucky evaluation (BEAR's seeds scored 71 to 82 at each of the
       last three, PLAS's seed 0 76 to 96), but all four rose through the run, from 18 to 47 at
       10k to 30k steps, with their mean Q still rising at the end (266 to 284 at 50k, up 3 to
-      4 over the last 5k steps), so the whole-run means (48.0 and 43.0) are near the data. BEAR's dual
-      sits at its clamp the whole run (alpha = e^10 from 10k steps on) with the MMD at 0.13 to
-      0.16 against its eps of 0.05: the constraint is as tight as the clamp lets it be and
+      4 over the last 5k steps), so the whole-run means (BEAR 48.0, PLAS 43.0) are near the
+      data. BEAR's dual sits at its clamp from 10k steps on (alpha = e^10) with the MMD at 0.13
+      to 0.16 against its eps of 0.05: the constraint is as tight as the clamp lets it be and
       never met. Not checked: whether the scores hold to 1M steps, where the paper's are taken.
     - >
       BC on halfcheetah-medium-replay (2.3 against the data's 17.5; D4RL's BC 36.6): the
