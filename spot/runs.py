@@ -173,6 +173,23 @@ def exclusive_lock(path: Path, wait: bool = True) -> Iterator[bool]:
             fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
+def lock_held(path: Path) -> bool | None:
+    """Whether some process holds an advisory lock on ``path`` now, read from Linux's
+    ``/proc/locks`` without taking the lock (taking it, even for an instant, would turn away a
+    run starting then). None where that cannot be read: another platform, or locks held on
+    another machine of a shared filesystem, which no machine's table lists."""
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        return False
+    try:
+        table = Path("/proc/locks").read_text()
+    except OSError:
+        return None
+    key = f"{os.major(info.st_dev):02x}:{os.minor(info.st_dev):02x}:{info.st_ino}"
+    return any(key in line.split() for line in table.splitlines())
+
+
 def make_once(path: Path, make: Callable[[], None]) -> Path:
     """Call ``make`` to create the file ``path`` unless it exists, and return ``path``. Runs
     that need the same file at once (a zoo dataset, a behaviour model) make it once: the
@@ -274,6 +291,10 @@ class RunDir:
                 yield
             finally:
                 _TRAINING.discard(key)
+
+    def training_now(self) -> bool:
+        """Whether a process on this machine is training this run now (holds its guard)."""
+        return bool(lock_held(self.path / "train.lock"))
 
     def remove_unstarted(self) -> None:
         """Remove what `claim` and `training` wrote for a run that never started, and the

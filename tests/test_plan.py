@@ -6,6 +6,7 @@ import re
 import pytest
 
 from spot.cli import main
+from spot.runs import exclusive_lock
 
 PLAN = """
 name: plangrid
@@ -75,6 +76,12 @@ def test_plan_counts_the_runs_prices_what_is_left_and_trains_nothing(plan_spec, 
     assert sorted(p.name for p in td3_bc[1].run_dir.iterdir()) == ["checkpoint.pt",
                                                                     "metrics.csv"]
     assert len(list((plan_spec.parent / "runs").iterdir())) == 2
+
+    with exclusive_lock(td3_bc[1].run_dir / "train.lock"):  # a process trains it now
+        assert main(["reproduce", str(plan_spec), "--profile", "smoke", "--plan"]) == 0
+    assert capsys.readouterr().out.startswith(
+        "plangrid, profile smoke: 6 runs (one seed a run); 1 finished, 0 interrupted, "
+        "1 training now, 0 failed, 4 not started")
 
 
 def test_the_time_left_is_the_steps_at_the_measured_rates(plan_spec):

@@ -441,6 +441,27 @@ def test_an_unfinished_run_shows_its_progress_but_no_score(tiny_spec):
     assert "unfinished: step 100 of 200" in (build_report(spec, "smoke") / "report.md").read_text()
 
 
+def test_a_run_trained_now_is_reported_as_training_not_interrupted(tiny_spec):
+    from spot.report import collect
+    from spot.runs import exclusive_lock
+
+    spec = load_spec(str(tiny_spec))
+    cell = expand(spec, spec.profile("smoke"))[0]
+    cell.run_dir.mkdir(parents=True)
+    (cell.run_dir / "metrics.csv").write_text("step,member,eval_score\n100,0,12.5\n")
+    (cell.run_dir / "checkpoint.pt").write_bytes(b"")
+
+    def row():
+        frame = collect(spec, "smoke")
+        return frame[frame["run_dir"] == str(cell.run_dir)].iloc[0]
+
+    with exclusive_lock(cell.run_dir / "train.lock"):  # as `RunDir.training` holds it
+        assert (row()["status"], row()["reason"]) == (
+            "training", "training now: step 100 of 200, last evaluation 12.5")
+    assert (row()["status"], row()["reason"]) == (
+        "interrupted", "unfinished: step 100 of 200, last evaluation 12.5")
+
+
 def test_a_diverged_run_is_reported_as_diverged_not_scored(tiny_spec):
     from spot.report import build_report, collect
 
@@ -939,3 +960,29 @@ def test_a_profiles_findings_are_in_its_report_and_bad_ones_refused(tiny_spec):
         tiny_spec.write_text(TINY + bad)
         with pytest.raises(SpotError, match=message):
             load_spec(str(tiny_spec))
+
+
+def test_a_lock_held_by_another_process_is_seen_without_taking_it(tmp_path):
+    import subprocess
+    import sys
+
+    from spot.runs import exclusive_lock, lock_held
+
+    path = tmp_path / "train.lock"
+    assert lock_held(path) is False  # no file: nothing holds it, and none is created
+    assert not path.exists()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, sys, time; handle = open(sys.argv[1], 'a'); "
+         "fcntl.flock(handle, fcntl.LOCK_EX); print(flush=True); time.sleep(60)", str(path)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        holder.stdout.readline()  # it holds the lock
+        assert lock_held(path) is True
+        with exclusive_lock(path, wait=False) as got:
+            assert not got  # held indeed; the probe above took nothing
+    finally:
+        holder.kill()
+        holder.wait()
+    assert lock_held(path) is False
+    with exclusive_lock(path, wait=False) as got:
+        assert got

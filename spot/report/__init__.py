@@ -81,6 +81,9 @@ def collect(spec: Spec, profile_name: str, members: int | None = None) -> pd.Dat
                             "data_log_density": measured["data_log_density"]}
             elif (reason := run.failure()) is not None:
                 row["reason"] = reason
+            elif run.training_now():  # not interrupted: a process here trains it now
+                row["status"] = "training"
+                row["reason"] = _progress(cell.run_dir, cell.config, cell.member, "training now")
             else:
                 row["reason"] = _progress(cell.run_dir, cell.config, cell.member)
         rows.append(row)
@@ -182,12 +185,13 @@ def _evaluations(path: str, mtime_ns: int, size: int) -> pd.DataFrame:
     return frame.dropna(subset=["eval_score"])[["step", "member", "eval_score"]]
 
 
-def _progress(run_dir: Path, config: dict, member: int = 0) -> str | None:
-    """An unfinished run's last evaluation (never counted as a score)."""
+def _progress(run_dir: Path, config: dict, member: int = 0,
+              state: str = "unfinished") -> str | None:
+    """An unfinished run's last evaluation (never counted as a score), after ``state``."""
     last = evaluation_scores(run_dir, member)
     if last is None:
-        return None
-    return (f"unfinished: step {int(last.index[-1]):,} of {config['train']['steps']:,}, "
+        return None if state == "unfinished" else state
+    return (f"{state}: step {int(last.index[-1]):,} of {config['train']['steps']:,}, "
             f"last evaluation {last.iloc[-1]:.1f}")
 
 
