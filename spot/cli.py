@@ -106,6 +106,16 @@ def _seeds(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"seeds are integers, got {text!r}") from None
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"a positive integer, got {text!r}")
+    return value
+
+
 # What only a grid of training runs has; a measurement spec refuses these options.
 GRID_OPTIONS = {"plan": False, "members": None, "datasets": None, "seeds": None, "jobs": 1,
                 "executor": "local", "address": None, "cpus_per_run": None,
@@ -298,7 +308,7 @@ def cmd_datasets_list(args: argparse.Namespace) -> int:
 def cmd_datasets_select_controller(args: argparse.Namespace) -> int:
     from spot.zoo.antmaze import select_controller
 
-    entry = select_controller(episodes=args.episodes)
+    entry = select_controller(episodes=args.episodes, jobs=args.jobs)
     # this run's selection, shipped or not
     selection = entry["not_shipped"] if "not_shipped" in entry else entry["gate"]
     print(json.dumps(selection, indent=2))
@@ -496,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--executor", default="local", choices=EXECUTORS,
                            help="local: one run at a time here; process: --jobs runs at once "
                                 "here; ray: on a Ray cluster (pip install -e '.[ray]')")
-    reproduce.add_argument("--jobs", type=int, default=1, help="runs at once (process)")
+    reproduce.add_argument("--jobs", type=_positive_int, default=1, help="runs at once (process)")
     reproduce.add_argument("--address", help="ray: the cluster's head (host:port, or auto); "
                                              "default: a local Ray instance on this machine")
     reproduce.add_argument("--cpus-per-run", type=float, metavar="C",
@@ -541,7 +551,8 @@ def build_parser() -> argparse.ArgumentParser:
     fidelity.add_argument("--probe-size", type=int, default=10_000)
     fidelity.add_argument("--side", default="both", choices=("both", "suite", "conventional"),
                           help="train one side only (two processes, one per core)")
-    fidelity.add_argument("--jobs", type=int, default=1, help="2: both sides side by side")
+    fidelity.add_argument("--jobs", type=_positive_int, default=1,
+                          help="2: both sides side by side")
     fidelity.add_argument("--stop-at", type=int, metavar="STEP",
                           help="pause every run at STEP (a rerun goes on) and report there")
     fidelity.add_argument("--horizon", type=int, metavar="STEP",
@@ -556,7 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
     regression.add_argument("name", nargs="?", default="regression")
     regression.add_argument("--profile", default="smoke")
     regression.add_argument("--executor", default="local", choices=("local", "process"))
-    regression.add_argument("--jobs", type=int, default=1)
+    regression.add_argument("--jobs", type=_positive_int, default=1)
     regression.add_argument("--update", action="store_true",
                             help="write the scores as the new expected ones")
     regression.set_defaults(func=cmd_check_regression)
@@ -635,6 +646,9 @@ def build_parser() -> argparse.ArgumentParser:
                                   "is replaced only by one passing on a superset of its mazes. "
                                   "Exit 1 when the selection passes on no maze")
     controller.add_argument("--episodes", type=int, default=50, help="episodes a maze")
+    controller.add_argument("--jobs", type=_positive_int, default=1,
+                            help="mazes gated at a time, one process and one thread each "
+                                 "(the rates do not depend on it)")
     controller.set_defaults(func=cmd_datasets_select_controller)
     verify = datasets_commands.add_parser(
         "verify", help="recompute checksums and statistics of cached zoo files")

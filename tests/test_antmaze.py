@@ -649,3 +649,12 @@ def test_an_antmaze_file_is_recorded_verified_and_on_the_card(controller, tmp_pa
     card = card_markdown()
     assert "## AntMaze" in card and "| zoo/antmaze-umaze " in card
     assert "Shipped: `policies/antmaze-controller.pt`, for umaze, medium, large." in card
+
+
+def test_gating_mazes_in_worker_processes_gives_the_rates_of_one_process(controller, capsys):
+    from spot.zoo import antmaze as recipe
+
+    one = recipe.gate_snapshots({10_000: controller}, episodes=1, seed=5)
+    two = recipe.gate_snapshots({10_000: controller}, episodes=1, seed=5, jobs=2)
+    assert one == two and set(two[10_000]) == set(MAZES)
+    assert "gate: step 10,000, large: " in capsys.readouterr().err

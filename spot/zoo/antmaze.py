@@ -34,8 +34,11 @@ from __future__ import annotations
 
 import math
 import shutil
+import sys
 from collections import deque
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
 
 import gymnasium as gym
@@ -311,7 +314,38 @@ def train_controller(steps: int | None = None, progress: bool = True, seed: int 
     return train_behavior(CONTROLLER, steps, progress, seed)
 
 
-def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CANDIDATES) -> dict:
+def _gate_one_maze(path: str, episodes: int, seed: int, maze: str) -> GateResult:
+    """One maze's gate of the snapshot at ``path``, in a worker process."""
+    torch.set_num_threads(1)
+    return gate(SnapshotPolicy(Path(path), CONTROLLER), episodes, seed, (maze,))[maze]
+
+
+def gate_snapshots(paths: dict[int, Path], episodes: int, seed: int = 0,
+                   jobs: int = 1) -> dict[int, dict[str, GateResult]]:
+    """Each snapshot's `gate` (``paths``: step -> file), ``jobs`` mazes at a time in worker
+    processes, with a line on stderr as each is done. The results do not depend on ``jobs``:
+    a maze's episodes are drawn from their seeds alone."""
+    if jobs == 1:
+        results = {}
+        for step, path in paths.items():
+            results[step] = gate(SnapshotPolicy(path, CONTROLLER), episodes, seed)
+            rates = ", ".join(f"{maze} {r.rate:.0%}" for maze, r in results[step].items())
+            print(f"gate: step {step:,}: {rates}", file=sys.stderr, flush=True)
+        return results
+    with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(_gate_one_maze, str(path), episodes, seed, maze): (step, maze)
+                   for step, path in paths.items() for maze in MAZES}
+        done: dict[tuple[int, str], GateResult] = {}
+        for future in as_completed(futures):
+            step, maze = futures[future]
+            done[step, maze] = future.result()
+            print(f"gate: step {step:,}, {maze}: {done[step, maze].rate:.0%} ({len(done)} of "
+                  f"{len(futures)})", file=sys.stderr, flush=True)
+    return {step: {maze: done[step, maze] for maze in MAZES} for step in paths}
+
+
+def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CANDIDATES,
+                      jobs: int = 1) -> dict:
     """Gate the controller run's best snapshots (by their 5-episode training return) on every
     maze, choose the best (the one passing, at least `GATE`, on the most mazes, then the one
     with the highest lowest rate), and gate it again on fresh episodes: the best of several
@@ -320,7 +354,7 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
     (`unavailable`); the manifest records every candidate's rates, shipped or not. A controller
     already shipped is replaced only by one that passes on a superset of its mazes (the
     manifest's records of the AntMaze files it made go with it); a selection that does not is
-    recorded under ``not_shipped``."""
+    recorded under ``not_shipped``. ``jobs``: mazes gated at a time (`gate_snapshots`)."""
     from spot.zoo.locomotion import _behavior_metrics, behavior_run_dir, best_snapshots
 
     rows = _behavior_metrics(CONTROLLER)
@@ -330,17 +364,18 @@ def select_controller(episodes: int = GATE_EPISODES, candidates: int = GATE_CAND
         raise DatasetError(f"no controller snapshots in {snapshots} (spot datasets "
                            f"train-behavior {CONTROLLER})")
 
-    def policy(step: int) -> SnapshotPolicy:
-        return SnapshotPolicy(snapshots / f"step_{step:08d}.pt", CONTROLLER)
+    def path(step: int) -> Path:
+        return snapshots / f"step_{step:08d}.pt"
 
-    rates = {step: {maze: result.rate for maze, result in gate(policy(step), episodes).items()}
+    gated = gate_snapshots({step: path(step) for step in steps}, episodes, jobs=jobs)
+    rates = {step: {maze: result.rate for maze, result in gated[step].items()}
              for step in steps}
 
     def passed(step: int) -> int:
         return sum(rate >= GATE for rate in rates[step].values())
 
     best = max(rates, key=lambda step: (passed(step), min(rates[step].values())))
-    confirmed = gate(policy(best), episodes, seed=CONFIRMATION_SEED)
+    confirmed = gate_snapshots({best: path(best)}, episodes, CONFIRMATION_SEED, jobs)[best]
     mazes = [maze for maze, result in confirmed.items() if result.rate >= GATE]
     manifest = read_manifest()
     entry = manifest["envs"].setdefault("antmaze", {})
