@@ -8,11 +8,14 @@ limit (700 steps on UMaze, 1000 on Medium and Large), so a return is 0 or 1 and 
 ant's 27-dimensional state (``qpos[:15]`` and ``qvel[:14]``), with the origin at the start
 cell's centre as in D4RL.
 
-What is gymnasium-robotics' own and not D4RL's (docs/datasets.md says what it does to a
-score): its ant (Ant-v5 at 20 Hz with gear 150, not D4RL's 10 Hz, ctrlrange +-30 ant), its
-noise (start and goal +-1 m uniform around the cells' centres, where D4RL adds 0 to 1 m on
-each axis to the goal and +-0.1 to the joints), and its y axis, which points along decreasing
-rows (D4RL's along increasing rows). The maze maps are D4RL's (4 m cells, 0.5 m high walls
+The goal is D4RL's: the goal cell's centre plus U[0, 1) + U[0, 0.5) metres toward
+increasing columns and rows (`d4rl_goal`), drawn anew at every reset as in D4RL's v2
+environments, in place of gymnasium-robotics' U(-1, 1) on each axis. What is
+gymnasium-robotics' own and not D4RL's (docs/datasets.md says what it does to a score): its
+ant (Ant-v5 at 20 Hz with gear 150, not D4RL's 10 Hz, ctrlrange +-30 ant), its start noise
+(+-1 m uniform around the start cell's centre, where D4RL adds +-0.1 to the joints and the
+position), and its y axis, which points along decreasing rows (D4RL's along increasing
+rows). The maze maps are D4RL's (4 m cells, 0.5 m high walls
 scaled by 4: gymnasium-robotics' U_MAZE, MEDIUM_MAZE and LARGE_MAZE are D4RL's U_MAZE,
 BIG_MAZE and HARDEST_MAZE). A policy trained on D4RL's own files meets another body here;
 the suite's locally generated AntMaze datasets are recorded on this one.
@@ -152,7 +155,15 @@ class D4RLAntMaze(gym.Wrapper):
         return self.env.unwrapped.goal - self.origin
 
     def reset(self, *, seed=None, options=None):
+        """gymnasium-robotics' reset (``options``: its ``reset_cell`` and ``goal_cell``) with
+        D4RL's goal noise in place of its own, drawn from the env's seeded generator."""
         observation, info = self.env.reset(seed=seed, options=options)
+        inner = self.env.unwrapped
+        cell = (options or {}).get("goal_cell")
+        cell = self.maze.goal if cell is None else (int(cell[0]), int(cell[1]))
+        inner.goal = self.origin + d4rl_goal(self.maze, cell, inner.np_random)
+        inner.update_target_site_pos()
+        observation = {**observation, "desired_goal": inner.goal.copy()}
         return self._observation(observation), self._info(observation, info)
 
     def step(self, action):
@@ -177,6 +188,15 @@ class D4RLAntMaze(gym.Wrapper):
         distance = self._distance(observation)
         return {**info, "distance": distance, "success": distance <= GOAL_RADIUS,
                 "goal": observation["desired_goal"] - self.origin}
+
+
+def d4rl_goal(maze: Maze, cell: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """A goal in ``cell`` as D4RL draws one (its ``maze_env``'s ``goal_sampler``): the cell's
+    centre plus U[0, 1) + U[0, 0.5) metres toward increasing columns and rows, in the
+    observation's frame (whose y axis points against rows)."""
+    along_columns, along_rows = (rng.uniform(0.0, CELL_SIZE / 4, size=2)
+                                 + rng.uniform(0.0, CELL_SIZE / 8, size=2))
+    return maze.cell_xy(cell) + np.array([along_columns, -along_rows])
 
 
 def make_antmaze(maze: str, maze_map: list[list] | None = None,

@@ -63,7 +63,12 @@ def test_d4rl_observation_start_goal_and_time_limit(maze):
     assert np.all(np.abs(observation[:2]) <= 1.0)
     rows = spec.goal[0] - spec.start[0]
     cols = spec.goal[1] - spec.start[1]
-    np.testing.assert_allclose(info["goal"], [4.0 * cols, -4.0 * rows], atol=1.0)
+    # D4RL's goal noise: 0 to 1.5 m toward increasing columns and rows (this frame's y is
+    # against rows)
+    offset = info["goal"] - [4.0 * cols, -4.0 * rows]
+    assert 0.0 <= offset[0] < 1.5 and -1.5 < offset[1] <= 0.0
+    np.testing.assert_allclose(env.unwrapped.goal - env.unwrapped.data.qpos[:2]
+                               + observation[:2], info["goal"])
     steps, terminated, truncated = 0, False, False
     while not (terminated or truncated):
         observation, reward, terminated, truncated, info = env.step(np.zeros(8))
@@ -252,14 +257,39 @@ def test_the_planner_places_the_ant_in_cells_as_d4rls_xy_to_rowcol():
     np.testing.assert_array_equal(planner.waypoint(goal_side, rng), planner.goal)
 
 
+def test_goals_are_drawn_with_d4rls_noise_at_every_reset():
+    """D4RL's goal_sampler: the cell's centre plus U[0, 1) + U[0, 0.5) metres toward
+    increasing columns and rows, anew at each reset (its v2 environments); the episode is
+    scored against that goal."""
+    from spot.antmaze import d4rl_goal
+
+    maze = MAZES["umaze"]
+    offsets = np.array([d4rl_goal(maze, maze.goal, np.random.default_rng(seed))
+                        for seed in range(2000)]) - maze.cell_xy(maze.goal)
+    assert offsets[:, 0].min() >= 0.0 and offsets[:, 0].max() < 1.5
+    assert offsets[:, 1].max() <= 0.0 and offsets[:, 1].min() > -1.5
+    np.testing.assert_allclose(offsets.mean(axis=0), [0.75, -0.75], atol=0.03)
+    np.testing.assert_allclose(offsets.std(axis=0), np.sqrt(1 / 12 + 0.25 / 12), atol=0.02)
+    env = make_antmaze("umaze")
+    goals = [env.reset(seed=seed)[1]["goal"] for seed in (0, 0, 1)]
+    np.testing.assert_array_equal(goals[0], goals[1])
+    assert not np.array_equal(goals[0], goals[2])
+    # the generator's goal cell, through gymnasium-robotics' options, gets the same noise
+    _, info = env.reset(seed=5, options={"goal_cell": np.array([1, 3]),
+                                         "reset_cell": np.array([1, 1])})
+    offset = info["goal"] - maze.cell_xy((1, 3))
+    assert 0.0 <= offset[0] < 1.5 and -1.5 < offset[1] <= 0.0
+    env.close()
+
+
 def test_rewards_and_terminals_are_relabelled_against_the_evaluation_goal():
     from spot.zoo.antmaze import relabel
 
     maze = MAZES["medium"]
-    goal = maze.cell_xy(maze.goal)
+    goal = maze.cell_xy(maze.goal) + [0.8, -0.3]
     next_observations = np.zeros((4, 29), dtype=np.float32)
     next_observations[:, :2] = [goal + [0.49, 0.0], goal + [0.0, -0.51], [0.0, 0.0], goal]
-    rewards, terminals = relabel(next_observations, maze)
+    rewards, terminals = relabel(next_observations, goal)
     assert terminals.tolist() == [True, False, False, True]
     assert rewards.tolist() == [1.0, 0.0, 0.0, 1.0]
 
@@ -330,6 +360,9 @@ def test_a_generated_antmaze_file_is_d4rls_layout_and_recipe(controller):
         np.testing.assert_allclose(handle["observations"][:, 2:15], handle["infos/qpos"][:, 2:],
                                    atol=1e-6)
         assert handle["metadata/env_id"][()] == b"AntMaze_Medium-v5"
+        evaluation_goal = handle["metadata/evaluation_goal"][()]
+        rewards = handle["rewards"][()]
+        next_positions = handle["next_observations"][:, :2]
         rows = slice(0, 2500, 61)
         replay = [handle[key][rows] for key in ("infos/qpos", "infos/qvel", "actions",
                                                 "observations", "next_observations")]
@@ -346,11 +379,18 @@ def test_a_generated_antmaze_file_is_d4rls_layout_and_recipe(controller):
         np.testing.assert_allclose(seen, observation, atol=1e-5)
         np.testing.assert_allclose(env.step(action)[0], next_observation, atol=1e-4)
     env.close()
-    # play: every commanded goal within 1 m (gymnasium-robotics' noise) of a hand-picked cell
+    # play: every commanded goal a hand-picked cell's plus D4RL's goal noise (0 to 1.5 m toward
+    # increasing columns and rows)
     maze = MAZES["medium"]
     centres = np.array([maze.cell_xy(cell) for cell in PLAY_GOALS["medium"]])
-    nearest = np.abs(goals[:, None, :] - centres[None]).max(axis=2).min(axis=1)
-    assert nearest.max() <= 1.0
+    offsets = (goals[:, None, :] - centres[None]) * [1.0, -1.0]
+    assert np.all(((offsets >= 0) & (offsets < 1.5)).all(axis=2).any(axis=1))
+    # rewarded where the next position lies within 0.5 m of the file's one evaluation goal,
+    # a draw of the same noise in the evaluation goal's cell, recorded with the file
+    offset = evaluation_goal - maze.cell_xy(maze.goal)
+    assert 0.0 <= offset[0] < 1.5 and -1.5 < offset[1] <= 0.0
+    near = np.linalg.norm(next_positions - evaluation_goal, axis=1) <= GOAL_RADIUS
+    np.testing.assert_array_equal(rewards, near.astype(np.float32))
     # the qlearning view drops each timeout row and the last row, as D4RL's
     assert len(data.load("zoo/antmaze-medium-play", size=2500)) == 2500 - 2 - 1
 
@@ -490,7 +530,8 @@ def test_a_shipped_controller_is_replaced_only_by_one_passing_on_more_mazes(
     _controller_run(snapshot, tmp_path, monkeypatch, (10_000,), env_version=3)
     made = zoo_path("zoo/antmaze-umaze", 2000)
     write_d4rl_hdf5(made, {"observations": np.zeros((2, 29))},
-                    {"controller_sha256": shipped["sha256"]})
+                    {"controller_sha256": shipped["sha256"],
+                     "antmaze_recipe_version": recipe.ANTMAZE_RECIPE_VERSION})
     assert recipe.unavailable("zoo/antmaze-umaze", 2000) is None
     rates = {"umaze": 0.9, "medium": 0.5, "large": 0.9}
     monkeypatch.setattr(recipe, "gate", lambda policy, episodes, seed=0: {
@@ -519,6 +560,22 @@ def test_a_shipped_controller_is_replaced_only_by_one_passing_on_more_mazes(
     assert entry["gate"]["passed"] is True and "not_shipped" not in entry
     assert list(read_manifest()["datasets"]) == ["zoo/hopper-medium"]
     assert "made with another AntMaze controller" in recipe.unavailable("zoo/antmaze-umaze", 2000)
+
+
+def test_a_cached_antmaze_file_of_another_recipe_version_is_refused(controller):
+    import h5py
+
+    from spot import zoo
+    from spot.data.zoo import zoo_path
+    from spot.zoo import antmaze as recipe
+
+    zoo.ensure("zoo/antmaze-umaze", 2000, progress=False)
+    assert recipe.unavailable("zoo/antmaze-umaze", 2000) is None
+    with h5py.File(zoo_path("zoo/antmaze-umaze", 2000), "a") as handle:
+        del handle["metadata/antmaze_recipe_version"]  # as the first version's files
+    why = recipe.unavailable("zoo/antmaze-umaze", 2000)
+    assert why.endswith("was made by version 1 of the AntMaze recipe, this is version 2; "
+                        "delete it to generate it again")
 
 
 def test_spot_trains_and_fine_tunes_on_zoo_antmaze_with_the_authors_settings(

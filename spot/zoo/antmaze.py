@@ -18,8 +18,10 @@ medium-diverse, large-play, large-diverse). As D4RL made them (specs/data.md sec
   D4RL's hand-picked goal cells (medium 3, large 7); diverse from any free cell to any free
   cell; 1M steps a dataset;
 - rewards and terminals **relabelled against the evaluation goal** (1 where the next
-  position lies within 0.5 m of the evaluation goal cell's centre), so terminals mark goal rows
-  inside episodes and do not end them; ``infos/goal`` holds the commanded goal.
+  position lies within 0.5 m of one evaluation goal, drawn once for the file with D4RL's goal
+  noise as D4RL's relabelling script drew its env's target), so terminals mark goal rows
+  inside episodes and do not end them; ``infos/goal`` holds the commanded goal (D4RL's goal
+  noise too, drawn at each episode's reset).
 
 **Quality gate**: a maze's datasets are made only with a controller snapshot whose planner
 plus controller, with the collection's noise, reach the goal in at least 80% of the evaluation
@@ -55,6 +57,7 @@ from spot.antmaze import (
     MAZES,
     Maze,
     controller_input,
+    d4rl_goal,
     make_antmaze,
     noisy_action,
 )
@@ -79,6 +82,11 @@ GATE_EPISODES = 50
 GATE_CANDIDATES = 5
 CONFIRMATION_SEED = 10_000  # the chosen snapshot's fresh gate episodes (the candidates': 0, 1, ...)
 COLLECTION_SEED = 3
+RELABEL_SEED = 1_000_003  # added to the collection's seed: the file's evaluation goal's draw
+# Raised with every change to what an AntMaze file holds for the same controller; a cached file
+# of another version is refused. 2: D4RL's goal noise, rewards against one drawn goal (1:
+# gymnasium-robotics' goal noise, rewards against the goal cell's centre; no version recorded).
+ANTMAZE_RECIPE_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -113,10 +121,10 @@ class WaypointPlanner:
       corner: the first planner here did that, and the ant caught on the UMaze's corners).
     - A breadth-first search from the goal's cell gives the next cell on a shortest path
       (through free cells; the ant's own cell may lie in a wall's region). The goal's cell is
-      the one it lies in on the walls' grid: D4RL's goals lie within 1.5 m of their cell's
-      centre toward increasing rows and columns (its goal noise is positive), where its lookup
-      and the walls' grid agree, but gymnasium-robotics' goals lie within +-1 m of it, and
-      D4RL's lookup would put one in the wall beside it.
+      the one it lies in on the walls' grid: D4RL's goals (`spot.antmaze.d4rl_goal`) lie
+      within 1.5 m of their cell's centre toward increasing rows and columns, where its
+      lookup and the walls' grid agree; a goal of gymnasium-robotics' own noise (+-1 m around
+      the centre), which the first datasets had, would lie in the wall beside it by D4RL's.
     - The waypoint is that cell's centre plus U[0, 1) m along increasing columns and rows
       (D4RL's ``add_random_noise``, drawn anew at every step), or the goal itself once the next
       cell is the goal's.
@@ -243,19 +251,22 @@ def collect(level: str, controller: SnapshotPolicy, size: int, seed: int = COLLE
     arrays = {key: np.asarray(value, dtype=bool if key in ("timeouts", "reached")
                               else np.float32) for key, value in columns.items()}
     reached = arrays.pop("reached")
-    arrays["rewards"], arrays["terminals"] = relabel(arrays["next_observations"], maze)
+    evaluation_goal = d4rl_goal(maze, maze.goal, np.random.default_rng(seed + RELABEL_SEED))
+    arrays["rewards"], arrays["terminals"] = relabel(arrays["next_observations"],
+                                                     evaluation_goal)
     starts = np.concatenate([[0], np.flatnonzero(arrays["timeouts"]) + 1])
     complete = [slice(a, b) for a, b in zip(starts[:-1], starts[1:], strict=True)]
-    episodes = {"episodes": len(complete),
+    episodes = {"episodes": len(complete), "evaluation_goal": evaluation_goal.tolist(),
                 "commanded_success_rate": float(np.mean([reached[s].any() for s in complete]))
                 if complete else float("nan")}
     return arrays, episodes
 
 
-def relabel(next_observations: np.ndarray, maze: Maze) -> tuple[np.ndarray, np.ndarray]:
+def relabel(next_observations: np.ndarray,
+            evaluation_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """D4RL's relabelling: (rewards, terminals), 1 and True where the next position lies
-    within 0.5 m of the evaluation goal cell's centre, whatever goal the episode was given."""
-    evaluation_goal = maze.cell_xy(maze.goal)
+    within 0.5 m of ``evaluation_goal`` (a point of the observation's frame), whatever goal the
+    episode was given."""
     near = np.linalg.norm(next_observations[:, :2] - evaluation_goal, axis=1) <= GOAL_RADIUS
     return near.astype(np.float32), near
 
@@ -454,7 +465,7 @@ def unavailable(dataset_id: str, size: int | None = None) -> str | None:
     passed the gate on its maze)."""
     path = zoo_path(dataset_id, size)
     if path.is_file():
-        return _made_with_another_controller(path)
+        return _made_with_another_recipe(path) or _made_with_another_controller(path)
     if not controller_path().is_file():
         return (f"no AntMaze controller in the zoo yet (spot datasets train-behavior "
                 f"{CONTROLLER}, then spot datasets select-controller)")
@@ -467,6 +478,17 @@ def unavailable(dataset_id: str, size: int | None = None) -> str | None:
         "has no gate result for it in the manifest")
     return (f"the zoo's AntMaze controller failed the gate on the {maze} maze ({measured}; "
             f"the gate is {GATE:.0%}): train on and select again")
+
+
+def _made_with_another_recipe(path: Path) -> str | None:
+    """Why a cached file is not this recipe's (None: it is)."""
+    with h5py.File(path, "r") as handle:
+        version = handle.get("metadata/antmaze_recipe_version")
+        version = int(metadata_scalar(version[()])) if version is not None else 1
+    if version == ANTMAZE_RECIPE_VERSION:
+        return None
+    return (f"{path} was made by version {version} of the AntMaze recipe, this is version "
+            f"{ANTMAZE_RECIPE_VERSION}; delete it to generate it again")
 
 
 def _made_with_another_controller(path: Path) -> str | None:
@@ -504,8 +526,10 @@ def generate(dataset_id: str, size: int | None = None, progress: bool = True) ->
         "recipe": f"D4RL's AntMaze recipe v{RECIPE_VERSION}: waypoint planner and "
                   f"goal-reaching ant, action noise {ACTION_NOISE}, starts {recipe.starts}, "
                   f"goals {recipe.goals}, rewards relabelled against the evaluation goal",
-        "recipe_version": RECIPE_VERSION, "size": stats["rows"], "seed": COLLECTION_SEED,
+        "recipe_version": RECIPE_VERSION, "antmaze_recipe_version": ANTMAZE_RECIPE_VERSION,
+        "size": stats["rows"], "seed": COLLECTION_SEED,
         "evaluation_goal_cell": list(maze.goal), "evaluation_start_cell": list(maze.start),
+        "evaluation_goal": episodes["evaluation_goal"],
         "gymnasium_version": gym.__version__, "mujoco_version": mujoco.__version__,
         "numpy_version": np.__version__, "torch_version": torch.__version__,
         "controller_sha256": file_sha(path), "controller_step": shipped.get("step", -1),
