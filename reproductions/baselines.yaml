@@ -106,12 +106,13 @@ findings:
       Not checked yet: whether the prior unclipped (BCQ's clip to [-0.5, 0.5] is kept
       here), more samples, or the paper profile's 1e5 behaviour steps (20k here) widen it.
     - >
-      BEAR on halfcheetah-medium-replay, seed 0, stands still the same way: 12.8 at 5k steps,
-      inside its MMD-only warm-up, then 2.2 at every evaluation from 10k to 50k. From 10k on its
-      dual sits at the clamp (alpha = e^10), the MMD rises from 0.13 to 0.18 against eps 0.05,
-      and the actor's loss (2,735 at 50k) is nearly all alpha x (MMD - eps) against a mean Q of
-      184: the policy is held to its VAE's samples as a cloner is to the data, and BC fails on
-      this file's mixture (above). Seed 1 was still training when this was written.
+      BEAR on halfcheetah-medium-replay stands still the same way on both seeds (2.2 ± 0.0):
+      seed 0 scored 12.8 at 5k steps, inside its MMD-only warm-up, seed 1 6.8, then both 2.2 at
+      every evaluation from 10k to 50k. From 10k on their duals sit at the clamp (alpha =
+      e^10), the MMD rises from 0.13 to 0.18 against eps 0.05, and the actor's loss at 50k
+      (2,735 and 2,674) is nearly all alpha x (MMD - eps) against a mean Q of 184 and 190: the
+      policy is held to its VAE's samples as a cloner is to the data, and BC fails on this
+      file's mixture (above).
     - >
       BCQ on halfcheetah-medium-replay ends at 38.0 and 40.9 (39.4 ± 1.5), beside the paper's
       40.0 ± 1.6 for BCQ at the same Phi (0.05) on D4RL's file after 1M steps (Table 8). Both
