@@ -75,11 +75,14 @@ profiles:
 findings:
   quick:
     - >
-      AntMaze, zoo/antmaze-umaze (its episodes reach the evaluation goal in 91%): SPOT scores 0
-      at every evaluation of both seeds over the profile's 50k steps, and 0 at every 25k steps
-      up to 150k in a longer run of seed 0 (runs/spot-antmaze-umaze-s0-11d10013, 10 episodes
-      each), while BC on the same file reaches 60 at 50k steps and 20 to 80 from 75k to 150k
-      (runs/bc-antmaze-umaze-s0-24936856). SPOT's mean Q is still falling (-33 at 50k steps, -40
+      AntMaze, on the first zoo/antmaze-umaze (recipe 1: the version-3 controller,
+      gymnasium-robotics' goal noise, rewards at the goal cell's centre; its episodes reached
+      the evaluation goal in 91%; regenerated since, so these runs are kept apart in
+      runs/antmaze-recipe1/ and the table's AntMaze cells train again): SPOT scored 0 at every
+      evaluation of both seeds over the profile's 50k steps, and 0 at every 25k steps up to
+      150k in a longer run of seed 0 (runs/antmaze-recipe1/spot-antmaze-umaze-s0-11d10013, 10
+      episodes each), while BC on the same file reached 60 at 50k steps and 20 to 80 from 75k
+      to 150k (runs/antmaze-recipe1/bc-antmaze-umaze-s0-24936856). SPOT's mean Q was still falling (-33 at 50k steps, -40
       at 100k, -43 at 150k). At 150k its critic tells the goal's end from the start's (Q of
       the data's actions against their discounted Monte-Carlo return in the file, 4,096 rows:
       correlation 0.76 over all, 0.53 within 1 m of the goal and 0.55 on the start's arm),
@@ -91,6 +94,6 @@ findings:
       the policy's actions the normalised Q term's action gradient and the density penalty's
       are the same size (0.035 and 0.037 a row), its actions sit nearer the VAE's mode than
       the data's own (negative ELBO 0.09 against 0.16), and the ant walks 2 to 6 m from the
-      start and stops without falling. The file is the evaluation env's: set to its recorded states, the env
+      start and stops without falling. The file was the evaluation env's: set to its recorded states, the env
       reproduces its observations and next observations (a test checks it). 50k steps are 5% of
       the paper's 1M; on AntMaze the quick profile checks the pipeline, not SPOT's level.
