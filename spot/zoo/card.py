@@ -208,8 +208,13 @@ Made on gymnasium-robotics' AntMaze with D4RL's recipe (waypoint planner and goa
 ant, action noise {ACTION_NOISE}, rewards relabelled against the evaluation goal; docs/datasets.md
 says where its ant differs from D4RL's and what makes it fall). {verdict}
 
-{pd.DataFrame(rows).astype(object).fillna("").to_markdown(index=False)}
+{_blank_missing(pd.DataFrame(rows)).to_markdown(index=False)}
 """
+
+
+def _blank_missing(frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` with its missing cells blank (a file not made has no statistics)."""
+    return frame.astype(object).where(frame.notna(), "")
 
 
 def _version(gate: dict) -> str:
