@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import string
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -103,8 +104,7 @@ class Profile:
         def one(profile: Profile) -> str:
             return (f"{profile.steps:,} per run, evaluation every {profile.eval_interval:,} "
                     f"steps over {profile.eval_episodes} episodes")
-        return "; ".join([one(self)] + [f"{family} rows: {one(self.for_family(family))}"
-                                         for family in self.families])
+        return self._with_families(one, "{family} rows: {text}")
 
     def late_span(self) -> str:
         """What a run's last 10 evaluations are, for reports: all of them in a run with 10 or
@@ -118,8 +118,15 @@ class Profile:
                 return f"all {evaluations} of its evaluations (the whole run)"
             span = profile.steps - (evaluations - 10) * interval  # from the 11th-last one
             return f"its last 10 evaluations (its last {span:,} steps)"
-        return "; ".join([one(self)] + [f"on {family} rows {one(self.for_family(family))}"
-                                        for family in self.families])
+        return self._with_families(one, "on {family} rows {text}")
+
+    def _with_families(self, describe: Callable[[Profile], str], each: str) -> str:
+        """``describe`` of this profile, then ``each`` for every family whose rows it describes
+        otherwise (a family changing only the data, say, adds nothing)."""
+        own = describe(self)
+        others = [each.format(family=family, text=text) for family in self.families
+                  if (text := describe(self.for_family(family))) != own]
+        return "; ".join([own] + others)
 
 
 @dataclass

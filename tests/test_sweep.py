@@ -849,6 +849,8 @@ def test_late_scores_say_when_they_are_the_whole_run():
     spec = load_spec("table7")
     quick = spec.profile("quick")
     assert quick.late_span() == "all 10 of its evaluations (the whole run)"
+    # Its AntMaze rows have other data and fewer episodes, and the same evaluations.
+    assert spec.profile("smoke").late_span() == "all 2 of its evaluations (the whole run)"
     assert spec.profile("paper").late_span() == (
         "its last 10 evaluations (its last 50,000 steps); on antmaze rows its last 10 "
         "evaluations (its last 500,000 steps)")
