@@ -78,14 +78,15 @@ findings:
       AntMaze, on the regenerated files (recipe 2: the version-4 controller, D4RL's goal
       noise): SPOT, seed 0, scores 0 at every evaluation from 5k to 50k steps on
       zoo/antmaze-umaze (whose episodes reach the evaluation goal in 94.6%) and on
-      zoo/antmaze-umaze-diverse (23.6%); its mean Q on umaze falls from -5.3 at 5k to -22.3
-      at 50k. A yardstick run of the authors' code on the same file (thuml/SPOT at 4be91cc,
+      zoo/antmaze-umaze-diverse (23.6%); its logged mean Q (at the data's actions) on umaze
+      falls from -5.3 at 5k to -22.3 at 50k. A yardstick run of the authors' code on the same file (thuml/SPOT at 4be91cc,
       its SPOT.py and vae.py unmodified, run outside the repository: its VAE by train_vae.py's
       loop without state normalisation for 20k steps, as this profile's; main.py's AntMaze
       settings from configs/offline/antmaze-umaze.yml and its reward where(r = 1, 0, -1);
       evaluated in the suite's env, 10 episodes every 5k steps) also scores 0 at every
-      evaluation to 50k, with Q at its policy's actions -5.7 at 5k, -9.7 at 10k and -21.1 at
-      50k against the suite's -5.3, -9.7 and -22.3. So at 50k steps the 0 is SPOT's own on
+      evaluation to 50k, with Q at its policy's actions on a batch of the data's states -5.7 at
+      5k, -9.7 at 10k and -21.1 at 50k, beside the suite's -5.3, -9.7 and -22.3 (not the
+      same measure, the same course). So at 50k steps the 0 is SPOT's own on
       this data, not the suite's; the paper's 93.5 is at 1M steps.
     - >
       AntMaze, on the first zoo/antmaze-umaze (recipe 1: the version-3 controller,
