@@ -480,11 +480,16 @@ def unavailable(dataset_id: str, size: int | None = None) -> str | None:
             f"the gate is {GATE:.0%}): train on and select again")
 
 
+def _file_metadata(path: Path, name: str):
+    """The scalar ``metadata/<name>`` of the HDF5 file at ``path`` (None if it has none)."""
+    with h5py.File(path, "r") as handle:
+        value = handle.get(f"metadata/{name}")
+        return metadata_scalar(value[()]) if value is not None else None
+
+
 def _made_with_another_recipe(path: Path) -> str | None:
     """Why a cached file is not this recipe's (None: it is)."""
-    with h5py.File(path, "r") as handle:
-        version = handle.get("metadata/antmaze_recipe_version")
-        version = int(metadata_scalar(version[()])) if version is not None else 1
+    version = int(_file_metadata(path, "antmaze_recipe_version") or 1)  # 1 recorded none
     if version == ANTMAZE_RECIPE_VERSION:
         return None
     return (f"{path} was made by version {version} of the AntMaze recipe, this is version "
@@ -496,10 +501,7 @@ def _made_with_another_controller(path: Path) -> str | None:
     shipped = shipped_controller()
     if "sha256" not in shipped:
         return None
-    with h5py.File(path, "r") as handle:
-        made_with = handle.get("metadata/controller_sha256")
-        made_with = metadata_scalar(made_with[()]) if made_with is not None else None
-    if made_with == shipped["sha256"]:
+    if _file_metadata(path, "controller_sha256") == shipped["sha256"]:
         return None
     return (f"{path} was made with another AntMaze controller than the one shipped; delete it "
             "to generate it again")
