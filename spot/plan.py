@@ -134,13 +134,16 @@ def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str
     runs, status, skipped, groups = tally(cells)
     members = {cell.config["train"]["members"] for cell in runs.values()}
     packed = f"{max(members)} seeds a run" if members and max(members) > 1 else "one seed a run"
-    training = sum(RunDir(cell.run_dir).training_now() for cell in runs.values()
-                   if cell.status == "interrupted")  # a checkpoint, and a process on it now
-    now = f", {training} training now" if training else ""
+    # Unfinished runs a process here trains now, as the report shows them (before their first
+    # checkpoint too)
+    training = Counter(cell.status for cell in runs.values()
+                       if cell.status in ("interrupted", "pending")
+                       and RunDir(cell.run_dir).training_now())
+    now = f", {training.total()} training now" if training else ""
     lines = [f"{name}, profile {profile}: {len(runs)} runs ({packed}); "
              f"{status['finished'] + status['diverged']} finished, "
-             f"{status['interrupted'] - training} interrupted{now}, {status['failed']} failed, "
-             f"{status['pending']} not started"]
+             f"{status['interrupted'] - training['interrupted']} interrupted{now}, "
+             f"{status['failed']} failed, {status['pending'] - training['pending']} not started"]
     lines += [f"  {count} cells not runnable: {why}" for why, count in skipped.items()]
     here = machine()
     hardware = (here["cuda"] or "no GPU") if device.startswith("cuda") else (

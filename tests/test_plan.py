@@ -82,6 +82,12 @@ def test_plan_counts_the_runs_prices_what_is_left_and_trains_nothing(plan_spec, 
     assert capsys.readouterr().out.startswith(
         "plangrid, profile smoke: 6 runs (one seed a run); 1 finished, 0 interrupted, "
         "1 training now, 0 failed, 4 not started")
+    spot = next(c for c in cells if c.method.key == "spot" and not c.skipped)
+    with exclusive_lock(spot.run_dir / "train.lock"):  # started, no checkpoint yet
+        assert main(["reproduce", str(plan_spec), "--profile", "smoke", "--plan"]) == 0
+    assert capsys.readouterr().out.startswith(
+        "plangrid, profile smoke: 6 runs (one seed a run); 1 finished, 1 interrupted, "
+        "1 training now, 0 failed, 3 not started")
 
 
 def test_the_time_left_is_the_steps_at_the_measured_rates(plan_spec):
