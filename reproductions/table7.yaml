@@ -54,13 +54,21 @@ profiles:
     families:
       antmaze: {data: "zoo/{env}-{level}", eval_episodes: 1}
   quick:
-    description: the zoo at full size, 2 seeds, 50k steps, behaviour models 20k steps
+    description: >
+      the zoo at full size, 2 seeds, 50k steps, behaviour models 20k steps; on the AntMaze
+      rows SPOT alone. The four variants there would add about 24 core-hours on this
+      2-core CPU (twice the rest of the AntMaze rows), and at 50k steps, 5% of the paper's
+      1M, SPOT itself and the authors' code on the same file score 0 on AntMaze (the
+      findings), so the variants' cells could not tell the components apart; the paper
+      profile runs them
     data: "zoo/{env}-{level}"
     steps: 50000
     seeds: [0, 1]
     eval_every: 5000
     eval_episodes: 10
     agent: {behavior_steps: 20000}
+    families:
+      antmaze: {methods: [spot]}
   paper:
     description: >
       the paper's protocol on D4RL v2 files (1M steps, 1e5 behaviour steps, 5 seeds; AntMaze

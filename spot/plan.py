@@ -144,7 +144,7 @@ def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str
              f"{status['finished'] + status['diverged']} finished, "
              f"{status['interrupted'] - training['interrupted']} interrupted{now}, "
              f"{status['failed']} failed, {status['pending'] - training['pending']} not started"]
-    lines += [f"  {count} cells not runnable: {why}" for why, count in skipped.items()]
+    lines += [f"  {count} cells {why}" for why, count in skipped.items()]
     here = machine()
     hardware = (here["cuda"] or "no GPU") if device.startswith("cuda") else (
         f"{cpu_label(here) or 'this CPU'}, one thread a run")

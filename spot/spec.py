@@ -33,9 +33,9 @@ PROFILE_KEYS = {"description": str, "data": str, "size": int, "steps": int, "see
                 "eval_every": int, "eval_episodes": int, "log_every": int, "agent": dict,
                 "members": int, "families": dict, "datasets": list}
 # What a profile may set for one environment family's rows alone (AntMaze's evaluation and
-# data: the zoo has no random AntMaze).
+# data: the zoo has no random AntMaze; the methods its rows run, when fewer than the spec's).
 FAMILY_KEYS = {"data": str, "size": int, "steps": int, "eval_every": int, "eval_episodes": int,
-               "log_every": int, "agent": dict}
+               "log_every": int, "agent": dict, "methods": list}
 FAMILIES = ("halfcheetah", "hopper", "walker2d", "antmaze")
 PAPER_KEYS = {"file": str, "suffix": str, "seeds": int}
 REGRESSION_KEYS = {"tolerance": float, "expected_file": str}
@@ -73,6 +73,8 @@ class Profile:
     members: int = 1
     families: dict = field(default_factory=dict)  # family -> settings for its rows only
     datasets: list[str] | None = None  # the spec's rows this profile runs (None: all)
+    # The method keys a family's rows run (set through ``families``; None: all the spec's).
+    methods: list[str] | None = None
 
     def for_row(self, row: str) -> Profile:
         """This profile as it applies to one dataset row (``hopper-medium``)."""
@@ -248,6 +250,8 @@ def load_spec(name: str):
             _check_at_least_one(values, f"{where}: families.{family}")
             if "data" in values:
                 _check_data_pattern(values["data"], f"{where}: families.{family}")
+            if "methods" in values:
+                _check_family_methods(values["methods"], methods, f"{where}: families.{family}")
         profiles[name_] = Profile(name=name_, **profile)
         profiles[name_].description = profiles[name_].description.strip()  # YAML's folded ">"
     _check(raw.get("paper", {}), PAPER_KEYS, f"{path}: paper")
@@ -317,6 +321,18 @@ def _check_profile_values(profile: dict, where: str) -> None:
         raise SpotError(f"{where}: seeds repeat a seed: {seeds!r}")
     _check_at_least_one(profile, where)
     _check_data_pattern(profile["data"], where)
+
+
+def _check_family_methods(keys: list, methods: list[Method], where: str) -> None:
+    known = [m.key for m in methods]
+    if not keys:
+        raise SpotError(f"{where}: methods is empty")
+    for key in keys:
+        if key not in known:
+            raise SpotError(f"{where}: methods names {key!r}, not a method key of the spec; "
+                            f"known: {', '.join(known)}")
+    if len(set(keys)) != len(keys):
+        raise SpotError(f"{where}: methods names a method twice: {keys!r}")
 
 
 def _check_data_pattern(data: str, where: str) -> None:

@@ -63,7 +63,7 @@ def test_plan_counts_the_runs_prices_what_is_left_and_trains_nothing(plan_spec, 
     out = capsys.readouterr().out
     assert out.startswith("plangrid, profile smoke: 6 runs (one seed a run); 1 finished, "
                           "1 interrupted, 0 failed, 4 not started")
-    assert "6 cells not runnable: not run: the zoo has no zoo/antmaze-random" in out
+    assert "6 cells not run: the zoo has no zoo/antmaze-random" in out
     rows = _rows(out)
     # method, env, runs, steps left, steps/s, fits, fit steps/s, core-hours
     assert rows["td3_bc"][:2] == ["hopper", "1"] and rows["td3_bc"][2] == "200"

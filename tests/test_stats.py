@@ -55,6 +55,19 @@ def test_a_row_no_method_ran_is_named_once():
     assert left_out == ["z (every method: 2 not run: no AntMaze data)"]
 
 
+def test_methods_missing_the_same_on_a_row_are_named_together():
+    frame = _frame({("a", "m1"): [1, 2], ("a", "m2"): [3, 4], ("a", "m3"): [5, 6]})
+    frame = pd.concat([frame, pd.DataFrame(
+        [{"dataset": "z", "method": m, "seed": s, "status": "skipped", "score": np.nan,
+          "reason": "not in the quick profile"} for m in ("m1", "m2") for s in (0, 1)]
+        + [{"dataset": "z", "method": "m3", "seed": s, "status": status, "score": score,
+            "reason": None} for s, status, score in ((0, "finished", 0.0), (1, "pending", np.nan))])])
+    methods = [("m1", "M1"), ("m2", "M2"), ("m3", "M3")]
+    _, rows, left_out = stats.score_matrices(frame, methods, ["a", "z"])
+    assert rows == ["a"]
+    assert left_out == ["z (M1, M2: 2 not in the quick profile; M3: 1 pending)"]
+
+
 def test_aggregates_repeat_exactly_and_leave_numpys_generator_alone():
     rng = np.random.default_rng(0)
     frame = _frame({(d, m): list(rng.normal(50 if m == "m1" else 40, 5, 3))

@@ -86,6 +86,11 @@ def with_paper(file: str, paper: str) -> str:
     ('"zoo/{env}-random"', '"zoo/{env-random"', "is not a valid pattern"),
     (FAMILIES_AT, FAMILIES_AT + "    families: {hopper: {eval_every: 0}}\n",
      "families.hopper: key 'eval_every' must be at least 1"),
+    (FAMILIES_AT, FAMILIES_AT + "    families: {hopper: {methods: [td3bc]}}\n",
+     "families.hopper: methods names 'td3bc', not a method key of the spec; known: td3_bc, "
+     "td3_bc_loose"),
+    (FAMILIES_AT, FAMILIES_AT + "    families: {hopper: {methods: []}}\n",
+     "families.hopper: methods is empty"),
     ("label: TD3+BC}", "label: TD3+BC, paper: spot}", "names paper 'spot', but the spec has no "
      "paper file"),
     ("figure: bars", "figure: bars\npaper: {file: paper/nope.csv}",
@@ -244,6 +249,19 @@ def test_a_familys_agent_settings_merge_with_the_profiles(tiny_spec):
     assert spec.profile("smoke").families == {"hopper": {"steps": 100, "agent": {"alpha": 7.0}}}
     assert "hopper rows: 100 per run, evaluation every 100 steps" in (
         spec.profile("smoke").schedule())
+
+
+def test_a_familys_methods_leave_the_others_out_of_its_rows(tiny_spec, capsys):
+    tiny_spec.write_text(tiny_spec.read_text().replace(
+        "    eval_episodes: 2\n", "    eval_episodes: 2\n    families: {hopper: {methods: [td3_bc]}}\n"))
+    spec = load_spec(str(tiny_spec))
+    hopper = [c for c in expand(spec, spec.profile("smoke")) if c.dataset == "hopper-random"]
+    status = {(c.method.key, c.seed): (c.status, c.skipped) for c in hopper}
+    assert status == {("td3_bc", 0): ("pending", None), ("td3_bc", 1): ("pending", None),
+                      ("td3_bc_loose", 0): ("skipped", "not in the smoke profile"),
+                      ("td3_bc_loose", 1): ("skipped", "not in the smoke profile")}
+    assert main(["reproduce", str(tiny_spec), "--profile", "smoke", "--plan"]) == 0
+    assert "2 cells not in the smoke profile" in capsys.readouterr().out
 
 
 def test_spot_td3bc_spec_expands_every_profile():

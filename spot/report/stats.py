@@ -111,24 +111,25 @@ def score_matrices(frame: pd.DataFrame, methods: list[tuple[str, str]],
     finished = frame[(frame["status"] == "finished") & frame["score"].notna()]
     rows, left_out = [], []
     for dataset in datasets:
-        short = []
+        short: dict[str, list[str]] = {}  # what is missing -> the labels it is missing for
         for key, label in methods:
             cells = frame[(frame["dataset"] == dataset) & (frame["method"] == key)]
             done = int(((finished["dataset"] == dataset) & (finished["method"] == key)).sum())
             if len(cells) == 0:
-                short.append(f"{label}: no runs")
+                short.setdefault("no runs", []).append(label)
             elif done < len(cells):
                 unscored = ~((cells["status"] == "finished") & cells["score"].notna())
                 states = cells[unscored].apply(
                     lambda c: c["reason"] if c["status"] == "skipped"
                     and isinstance(c["reason"], str) else c["status"], axis=1)
-                short.append(f"{label}: " + ", ".join(
-                    f"{n} {state}" for state, n in states.value_counts(sort=False).items()))
+                missing = ", ".join(f"{n} {state}" for state, n
+                                    in states.value_counts(sort=False).items())
+                short.setdefault(missing, []).append(label)
         if short:
-            states = {entry.split(": ", 1)[1] for entry in short}
-            if len(short) == len(methods) and len(states) == 1:
-                short = [f"every method: {states.pop()}"]
-            left_out.append(f"{dataset} ({'; '.join(short)})")
+            # methods missing the same are named together ("every method" when all are)
+            left_out.append(f"{dataset} (" + "; ".join(
+                f"{'every method' if len(labels) == len(methods) else ', '.join(labels)}: "
+                f"{missing}" for missing, labels in short.items()) + ")")
         else:
             rows.append(dataset)
     # Rows trained with different seed counts (a profile's per-row seeds) share the smallest.
