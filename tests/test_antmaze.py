@@ -77,6 +77,49 @@ def test_d4rl_observation_start_goal_and_time_limit(maze):
     env.close()
 
 
+@pytest.mark.parametrize("maze", list(MAZES))
+def test_a_minari_antmaze_dataset_loads_in_the_evaluation_envs_frame(tmp_path, maze):
+    """A Minari AntMaze dataset records gymnasium-robotics' Dict observations, x, y in the
+    world frame: loaded, its rows are what the evaluation env observes in the same states."""
+    import json
+
+    import h5py
+
+    from spot import data
+
+    env = make_env(f"antmaze-{maze}")
+    observation, _ = env.reset(seed=0)
+    world, flat = [], [observation]
+    for action in np.random.default_rng(0).uniform(-1, 1, size=(5, 8)):
+        world.append(env.unwrapped.data.qpos[:2].copy())  # achieved_goal
+        observation, *_ = env.step(action)
+        flat.append(observation)
+    world.append(env.unwrapped.data.qpos[:2].copy())
+    env.close()
+    flat, world = np.array(flat), np.array(world)
+    dataset_id = {"umaze": "D4RL/antmaze/umaze-v1", "medium": "D4RL/antmaze/medium-play-v1",
+                  "large": "D4RL/antmaze/large-play-v1"}[maze]
+    directory = tmp_path / dataset_id
+    (directory / "data").mkdir(parents=True)
+    with h5py.File(directory / "data" / "main_data.hdf5", "w") as handle:
+        episode = handle.create_group("episode_0")
+        episode["observations/achieved_goal"] = world
+        episode["observations/desired_goal"] = np.zeros_like(world)
+        episode["observations/observation"] = flat[:, 2:]
+        episode["actions"] = np.zeros((5, 8), np.float32)
+        episode["rewards"] = np.zeros(5)
+        episode["terminations"] = np.zeros(5, bool)
+        episode["truncations"] = np.arange(5) == 4
+    env_id = MAZES[maze].gym_id.replace("-v5", "-v4")
+    (directory / "data" / "metadata.json").write_text(json.dumps({
+        "dataset_id": dataset_id, "total_episodes": 1, "total_steps": 5, "data_format": "hdf5",
+        "env_spec": json.dumps({"id": env_id, "max_episode_steps": 1000})}))
+    dataset = data.load(str(directory), view="transitions")
+    assert dataset.env == f"antmaze-{maze}"
+    np.testing.assert_allclose(dataset.observations, flat[:-1], atol=1e-5)
+    np.testing.assert_allclose(dataset.next_observations, flat[1:], atol=1e-5)
+
+
 def test_the_episode_ends_at_the_goal_within_d4rls_half_metre():
     env = make_antmaze("umaze")
     env.reset(seed=0)

@@ -401,7 +401,9 @@ def test_minari_antmaze_dict_observations(tmp_path):
     assert dataset.env == "antmaze-umaze"  # evaluated on the UMaze (spot.antmaze)
     assert dataset.observations.dtype == np.float32
     first = episodes[0]["observations"]
-    np.testing.assert_allclose(dataset.observations[0, :2], first["achieved_goal"][0], rtol=1e-6)
+    # x, y in D4RL's frame: UMaze's start cell (1, 1) is at (-4, 4) in gymnasium-robotics'
+    np.testing.assert_allclose(dataset.observations[0, :2], first["achieved_goal"][0] - [-4, 4],
+                               rtol=1e-6)
     np.testing.assert_allclose(dataset.next_observations[699, 2:], first["observation"][700],
                                rtol=1e-6)
     # Minari AntMaze returns are not D4RL success rates: no D4RL references without metadata,
@@ -411,6 +413,55 @@ def test_minari_antmaze_dict_observations(tmp_path):
                                   env_id="AntMaze_UMaze-v4", act_dim=8, ref_min_score=0.0,
                                   ref_max_score=450.0)
     assert data.load(str(with_refs)).ref_max_score is None
+
+
+@pytest.mark.parametrize("maze, dataset_id, env_id, start_xy", [
+    ("umaze", "D4RL/antmaze/umaze-v1", "AntMaze_UMaze-v4", (-4.0, 4.0)),
+    ("medium", "D4RL/antmaze/medium-play-v1", "AntMaze_Medium-v4", (-10.0, 10.0)),
+    ("large", "D4RL/antmaze/large-diverse-v1", "AntMaze_Large_Diverse_GR-v4", (-18.0, 12.0))])
+def test_minari_antmaze_positions_are_in_d4rls_frame(tmp_path, maze, dataset_id, env_id,
+                                                     start_xy):
+    """Minari's AntMaze x, y are gymnasium-robotics' world frame, whose origin is the map's
+    centre; D4RL's files and the evaluation env (`spot.antmaze`) put it at the start cell's
+    centre: an ant at the start cell (1, 1), world (-4, 4) on UMaze, is at (0, 0)."""
+    rng = np.random.default_rng(7)
+    episode = minari_episode(20, False, rng)
+    achieved = np.array(start_xy) + rng.uniform(-1, 1, size=(21, 2))
+    episode["observations"] = {"achieved_goal": achieved,
+                               "desired_goal": np.tile([0.0, 0.0], (21, 1)),
+                               "observation": rng.normal(size=(21, 27))}
+    episode["actions"] = rng.uniform(-1, 1, size=(20, 8)).astype(np.float32)
+    directory = write_real_minari(tmp_path / dataset_id, [episode], env_id=env_id, act_dim=8,
+                                  dataset_id=dataset_id)
+    dataset = data.load(str(directory), view="transitions")
+    assert dataset.env == f"antmaze-{maze}"
+    np.testing.assert_allclose(dataset.observations[:, :2], achieved[:-1] - start_xy,
+                               atol=1e-5)
+    np.testing.assert_allclose(dataset.next_observations[-1, :2], achieved[-1] - start_xy,
+                               atol=1e-5)
+    np.testing.assert_allclose(dataset.observations[:, 2:], episode["observations"]
+                               ["observation"][:-1], rtol=1e-6)
+
+
+def test_minari_antmaze_observations_that_do_not_fit_the_maze_env_are_one_line(tmp_path,
+                                                                               capsys):
+    """gymnasium-robotics' AntMaze v5 observes 78 contact forces by default (105 columns in
+    ``observation``); the evaluation env, as D4RL's, has 29: refused on load, not at the first
+    evaluation."""
+    rng = np.random.default_rng(8)
+    episode = minari_episode(10, False, rng)
+    episode["observations"] = {"achieved_goal": rng.normal(size=(11, 2)),
+                               "desired_goal": rng.normal(size=(11, 2)),
+                               "observation": rng.normal(size=(11, 105))}
+    episode["actions"] = rng.uniform(-1, 1, size=(10, 8)).astype(np.float32)
+    directory = write_real_minari(tmp_path / "D4RL" / "antmaze" / "umaze-v5", [episode],
+                                  env_id="AntMaze_UMaze-v5", act_dim=8)
+    message = "key 'observations' has 107 columns, the environment expects 29"
+    with pytest.raises(DatasetError, match=message):
+        data.load(str(directory))
+    assert main(["datasets", "info", str(directory)]) == 2
+    stderr = capsys.readouterr().err
+    assert stderr.count("\n") == 1 and message in stderr
 
 
 def test_minari_pointmaze_observations_are_maze2d_layout_and_column_rewards_load(tmp_path):

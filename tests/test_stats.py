@@ -61,7 +61,8 @@ def test_methods_missing_the_same_on_a_row_are_named_together():
         [{"dataset": "z", "method": m, "seed": s, "status": "skipped", "score": np.nan,
           "reason": "not in the quick profile"} for m in ("m1", "m2") for s in (0, 1)]
         + [{"dataset": "z", "method": "m3", "seed": s, "status": status, "score": score,
-            "reason": None} for s, status, score in ((0, "finished", 0.0), (1, "pending", np.nan))])])
+            "reason": None}
+           for s, status, score in ((0, "finished", 0.0), (1, "pending", np.nan))])])
     methods = [("m1", "M1"), ("m2", "M2"), ("m3", "M3")]
     _, rows, left_out = stats.score_matrices(frame, methods, ["a", "z"])
     assert rows == ["a"]

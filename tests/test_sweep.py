@@ -253,7 +253,8 @@ def test_a_familys_agent_settings_merge_with_the_profiles(tiny_spec):
 
 def test_a_familys_methods_leave_the_others_out_of_its_rows(tiny_spec, capsys):
     tiny_spec.write_text(tiny_spec.read_text().replace(
-        "    eval_episodes: 2\n", "    eval_episodes: 2\n    families: {hopper: {methods: [td3_bc]}}\n"))
+        "    eval_episodes: 2\n",
+        "    eval_episodes: 2\n    families: {hopper: {methods: [td3_bc]}}\n"))
     spec = load_spec(str(tiny_spec))
     hopper = [c for c in expand(spec, spec.profile("smoke")) if c.dataset == "hopper-random"]
     status = {(c.method.key, c.seed): (c.status, c.skipped) for c in hopper}

@@ -47,7 +47,7 @@ from spot.data.minari import (
 from spot.data.minari import max_episode_steps_of as minari_max_episode_steps
 from spot.data.scores import D4RL_REF_SCORES, normalized_score
 from spot.data.zoo import content_checksum, zoo_file, zoo_ids
-from spot.envs import ENVS, env_of, family_of, recorded_model
+from spot.envs import ANTMAZE_ENVS, ENVS, env_of, family_of, recorded_model
 from spot.errors import DatasetError
 
 __all__ = ["Dataset", "data_checksum", "dataset_row", "load", "load_views", "normalized_score",
@@ -168,9 +168,11 @@ def load_views(source: str, views: tuple[str, ...] = VIEWS,
         raise DatasetError(f"{path}: its metadata names the env {env_id!r}, expected a string id")
     family = family_of(env_id) if env_id else family_of(name)
     info = ENVS.get(family)
+    env = env_of(family, name, env_id)
+    shapes = info or ANTMAZE_ENVS.get(env)  # AntMaze: its maze's evaluation env
     action_bound = info.max_action if info else action_bound_of(metadata)
-    rows = validate_rows(rows, str(path), obs_dim=info and info.obs_dim,
-                         act_dim=info and info.act_dim, action_bound=action_bound)
+    rows = validate_rows(rows, str(path), obs_dim=shapes and shapes.obs_dim,
+                         act_dim=shapes and shapes.act_dim, action_bound=action_bound)
     ref_min, ref_max = metadata.get("ref_min_score"), metadata.get("ref_max_score")
     if kind == "minari" and family == "antmaze":
         # Minari's AntMaze references (and returns) count steps near the goal, on an env that
@@ -210,7 +212,7 @@ def load_views(source: str, views: tuple[str, ...] = VIEWS,
                   "ref_source": ref_source, "timeouts_inferred": "timeouts" not in rows,
                   "unflagged_ends": int(unflagged.sum())},
         env_model=recorded_model(family, kind, env_id),
-        env=env_of(family, name, env_id),
+        env=env,
     )
     datasets = {}
     for view in views:

@@ -8,6 +8,7 @@ per episode: ``observations`` has T+1 rows (the final observation included), ``a
 per key. Episodes are laid end to end in D4RL's flat layout: next observation = the episode's
 observations shifted by one, ``terminals`` = terminations, ``timeouts`` = truncations that are
 not also terminations (and an episode end flagged neither way, which is a cut, not a terminal).
+AntMaze's Dict observations become D4RL's 29 columns, x, y in D4RL's frame (`_antmaze_origin`).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from spot import antmaze
 from spot.data.d4rl import HDF5_ERRORS, OLD_LAYOUT, one_line
 from spot.data.dataset import Rows
 from spot.errors import DatasetError
@@ -113,10 +115,11 @@ def _array(node, where: str, key: str) -> np.ndarray:
     return value
 
 
-def _observations(node, where: str, pointmaze: bool) -> np.ndarray:
+def _observations(node, where: str, pointmaze: bool,
+                  origin: np.ndarray | None = None) -> np.ndarray:
     """Flat observations, laid out as in D4RL for Dict ones: PointMaze's its ``observation``
     (maze2d's x, y, vx, vy; its goal keys repeat x, y), others (AntMaze's) [achieved_goal,
-    observation] (the ant's x, y first, 29 columns)."""
+    observation] (the ant's x, y first, 29 columns), x, y less ``origin`` where given."""
     if isinstance(node, h5py.Dataset):
         return _array(node, where, "observations")
     if pointmaze and "observation" in node:
@@ -127,6 +130,8 @@ def _observations(node, where: str, pointmaze: bool) -> np.ndarray:
         if len(parts[0]) != len(parts[1]) or parts[0].ndim != 2 or parts[1].ndim != 2:
             raise DatasetError(f"{where}: 'observations/achieved_goal' {parts[0].shape} and "
                                f"'observations/observation' {parts[1].shape} do not line up")
+        if origin is not None and parts[0].shape[1] == 2:
+            parts[0] = parts[0] - origin
         return np.concatenate(parts, axis=1)
     raise DatasetError(f"{where}: dict observations with keys {sorted(node)} are not supported")
 
@@ -135,6 +140,24 @@ def _is_pointmaze(metadata: dict) -> bool:
     """Whether the dataset's env or id names PointMaze (its Dict observations' layout)."""
     names = f"{env_id_of(metadata)} {metadata.get('dataset_id')}".lower().replace("_", "")
     return "pointmaze" in names
+
+
+def _antmaze_origin(metadata: dict) -> np.ndarray | None:
+    """D4RL's AntMaze origin, the centre of the start cell (1, 1) (`spot.antmaze`, whose
+    evaluation observations have it there too), in the world frame of gymnasium-robotics'
+    mazes, which Minari's AntMaze x, y are in: its origin is the map's centre (its
+    ``cell_rowcol_to_xy``), so D4RL's is at (-4, 4) on UMaze, (-10, 10) on Medium and (-18, 12)
+    on Large. None where the metadata names no AntMaze maze (the id first, as `spot.envs.env_of`
+    picks the evaluation's maze)."""
+    names = f"{metadata.get('dataset_id')} {env_id_of(metadata)}"
+    if "antmaze" not in names.lower().replace("_", ""):
+        return None
+    maze = antmaze.MAZES.get(antmaze.maze_of(names) or "")
+    if maze is None:
+        return None
+    rows, columns = len(maze.layout), len(maze.layout[0])
+    return antmaze.CELL_SIZE * np.array([maze.start[1] + 0.5 - columns / 2,
+                                         rows / 2 - (maze.start[0] + 0.5)])
 
 
 def _episode_order(name: str) -> int:
@@ -161,7 +184,7 @@ def read_minari_metadata(directory: Path) -> dict:
 
 
 def _read_episodes(data_path: Path, parts: dict[str, list[np.ndarray]],
-                   pointmaze: bool) -> int:
+                   pointmaze: bool, origin: np.ndarray | None = None) -> int:
     """Append every episode's arrays to ``parts``; the number of episodes read."""
     with h5py.File(data_path, "r") as handle:
         names = sorted((n for n in handle if _episode_order(n) >= 0), key=_episode_order)
@@ -176,7 +199,7 @@ def _read_episodes(data_path: Path, parts: dict[str, list[np.ndarray]],
             for key in ("observations", *EPISODE_KEYS):
                 if key not in episode:
                     raise DatasetError(f"{where}: missing required key '{key}'")
-            observations = _observations(episode["observations"], where, pointmaze)
+            observations = _observations(episode["observations"], where, pointmaze, origin)
             arrays = {key: _array(episode[key], where, key) for key in EPISODE_KEYS}
             for key in ("rewards", "terminations", "truncations"):  # (T, 1) as (T,)
                 if arrays[key].ndim == 2 and arrays[key].shape[1] == 1:
@@ -227,7 +250,8 @@ def read_minari(directory: Path) -> tuple[Rows, dict]:
     parts: dict[str, list[np.ndarray]] = {key: [] for key in
                                           ("observations", "next_observations", *EPISODE_KEYS)}
     try:
-        episodes = _read_episodes(data_path, parts, _is_pointmaze(metadata))
+        episodes = _read_episodes(data_path, parts, _is_pointmaze(metadata),
+                                  _antmaze_origin(metadata))
     except HDF5_ERRORS as error:
         raise DatasetError(f"{data_path}: damaged or unreadable HDF5 file "
                            f"({one_line(error)})") from None
