@@ -150,6 +150,10 @@ def test_missing_d4rl_file_and_unknown_name(tmp_path, monkeypatch):
     for minari_id in ("mujoco/hopper/medium-v0", "D4RL/antmaze/umaze-v1"):
         with pytest.raises(DatasetError, match=rf"no Minari dataset minari:{minari_id} under "):
             data.load(minari_id)
+    # one with a single namespace is no path either: it is offered as a minari: id
+    with pytest.raises(DatasetError, match=r"no such file or directory \(as a Minari id: "
+                                           r"minari:door/expert-v2\)"):
+        data.load("door/expert-v2")
 
 
 def test_minari_layout(tmp_path, monkeypatch):

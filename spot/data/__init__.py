@@ -98,6 +98,7 @@ def _read(source: str, size: int | None):
     close = difflib.get_close_matches(source, [*D4RL_FILES, *zoo_ids()], n=1)
     if path.suffix in (".hdf5", ".h5") or "/" in source or os.sep in source:
         hint = ("" if path.suffix in (".hdf5", ".h5") else
+                f" (as a Minari id: minari:{source})" if _VERSION_SUFFIX.search(source) else
                 f" (did you mean {close[0]}?)" if close else
                 " (a Minari id without -vN needs the minari: prefix)")
         raise DatasetError(f"{source}: no such file or directory{hint}")
