@@ -64,6 +64,15 @@ class Maze:
         return CELL_SIZE * np.array([cell[1] - self.start[1], self.start[0] - cell[0]],
                                     dtype=np.float64)
 
+    def world_origin(self) -> np.ndarray:
+        """The observation frame's origin, the start cell's centre, in gymnasium-robotics'
+        world frame (origin at the map's centre, its ``cell_rowcol_to_xy``), as Minari's
+        AntMaze datasets record x, y: (-4, 4) on UMaze, (-10, 10) on Medium, (-18, 12) on
+        Large."""
+        rows, columns = len(self.layout), len(self.layout[0])
+        return CELL_SIZE * np.array([self.start[1] + 0.5 - columns / 2,
+                                     rows / 2 - (self.start[0] + 0.5)])
+
     def xy_cell(self, xy: np.ndarray) -> tuple[int, int]:
         """The cell (row, column) a point of the observation's frame lies in."""
         return (self.start[0] - int(np.floor(xy[1] / CELL_SIZE + 0.5)),

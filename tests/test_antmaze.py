@@ -78,6 +78,14 @@ def test_d4rl_observation_start_goal_and_time_limit(maze):
 
 
 @pytest.mark.parametrize("maze", list(MAZES))
+def test_the_world_origin_is_where_gymnasium_robotics_puts_the_start_cell(maze):
+    env = make_antmaze(maze)
+    start = env.unwrapped.maze.cell_rowcol_to_xy(np.array(MAZES[maze].start))
+    np.testing.assert_allclose(MAZES[maze].world_origin(), start)
+    env.close()
+
+
+@pytest.mark.parametrize("maze", list(MAZES))
 def test_a_minari_antmaze_dataset_loads_in_the_evaluation_envs_frame(tmp_path, maze):
     """A Minari AntMaze dataset records gymnasium-robotics' Dict observations, x, y in the
     world frame: loaded, its rows are what the evaluation env observes in the same states."""

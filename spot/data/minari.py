@@ -143,21 +143,15 @@ def _is_pointmaze(metadata: dict) -> bool:
 
 
 def _antmaze_origin(metadata: dict) -> np.ndarray | None:
-    """D4RL's AntMaze origin, the centre of the start cell (1, 1) (`spot.antmaze`, whose
-    evaluation observations have it there too), in the world frame of gymnasium-robotics'
-    mazes, which Minari's AntMaze x, y are in: its origin is the map's centre (its
-    ``cell_rowcol_to_xy``), so D4RL's is at (-4, 4) on UMaze, (-10, 10) on Medium and (-18, 12)
-    on Large. None where the metadata names no AntMaze maze (the id first, as `spot.envs.env_of`
-    picks the evaluation's maze)."""
+    """D4RL's AntMaze origin (the start cell's centre, as the evaluation's observations have
+    it) in the world frame of gymnasium-robotics' mazes, which Minari's AntMaze x, y are in
+    (`spot.antmaze.Maze.world_origin`). None where the metadata names no AntMaze maze (the id
+    first, as `spot.envs.env_of` picks the evaluation's maze)."""
     names = f"{metadata.get('dataset_id')} {env_id_of(metadata)}"
     if "antmaze" not in names.lower().replace("_", ""):
         return None
     maze = antmaze.MAZES.get(antmaze.maze_of(names) or "")
-    if maze is None:
-        return None
-    rows, columns = len(maze.layout), len(maze.layout[0])
-    return antmaze.CELL_SIZE * np.array([maze.start[1] + 0.5 - columns / 2,
-                                         rows / 2 - (maze.start[0] + 0.5)])
+    return None if maze is None else maze.world_origin()
 
 
 def _episode_order(name: str) -> int:
