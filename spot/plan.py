@@ -148,6 +148,8 @@ def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str
     here = machine()
     hardware = (here["cuda"] or "no GPU") if device.startswith("cuda") else (
         f"{cpu_label(here) or 'this CPU'}, one thread a run")
+    if not groups:
+        return "\n".join(lines + ["", "nothing to train"])
     unit = "GPU-hours" if device.startswith("cuda") else "core-hours"
     width = max([len("method")] + [len(g.method) for g in groups.values()])
     header = ["runs", "steps left", "steps/s", "fits", "fit steps/s", unit]
@@ -155,9 +157,8 @@ def plan(cells: list[Cell], name: str, profile: str, device: str = "cpu") -> str
                   f"{BENCH_SECONDS:g} s each on synthetic data of the environment's shapes):",
               f"  {'method':<{width}} {'env':<12} " + " ".join(f"{h:>11}" for h in header)]
     total, unknown, rates = 0.0, [], {}
-    if groups:
-        print(f"measuring the train-step rates of {len(groups)} method and environment pairs, "
-              f"about {BENCH_SECONDS:g} s each ...", file=sys.stderr, flush=True)
+    print(f"measuring the train-step rates of {len(groups)} method and environment pairs, "
+          f"about {BENCH_SECONDS:g} s each ...", file=sys.stderr, flush=True)
     for group in groups.values():
         if group.env not in ENVS and group.env not in ANTMAZE_ENVS:
             unknown.append(f"{group.method} on {group.env} ({group.runs} runs): no "

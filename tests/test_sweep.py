@@ -263,6 +263,10 @@ def test_a_familys_methods_leave_the_others_out_of_its_rows(tiny_spec, capsys):
                       ("td3_bc_loose", 1): ("skipped", "not in the smoke profile")}
     assert main(["reproduce", str(tiny_spec), "--profile", "smoke", "--plan"]) == 0
     assert "2 cells not in the smoke profile" in capsys.readouterr().out
+    assert main(["reproduce", str(tiny_spec), "--profile", "smoke", "--plan",
+                 "--methods", "td3_bc_loose", "--datasets", "hopper-random"]) == 0
+    out = capsys.readouterr().out
+    assert "0 runs" in out and out.rstrip().endswith("nothing to train")
 
 
 def test_spot_td3bc_spec_expands_every_profile():
