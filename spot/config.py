@@ -121,7 +121,8 @@ class TrainConfig:
     buffer_capacity: int | None = None
     init_from: str | None = None  # fine-tuning: the offline run whose final state starts this one
     # "bf16": the updates under bfloat16 autocast (opt-in; evaluation, the behaviour model's
-    # fit and SPOT's density penalty stay float32). Unmeasured for speed and scores so far.
+    # fit and SPOT's density penalty stay float32). Its speed is Table 9's bf16 column, its
+    # effect on SPOT's score the precision spec's report.
     precision: str = "fp32"
     # Offline runs: at every evaluation, Q1 on ``probe_size`` fixed dataset pairs and the
     # policy's squared distance to their actions (`probe_indices`); 0 records neither.
