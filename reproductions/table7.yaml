@@ -84,9 +84,8 @@ findings:
   quick:
     - >
       AntMaze, on the regenerated files (recipe 2: the version-4 controller, D4RL's goal
-      noise): SPOT, seed 0, scores 0 at every evaluation from 5k to 50k steps on all six
-      rows, and so does seed 1 on every row it has finished (all but large-diverse, its
-      logged Q within 1 of seed 0's at 50k on each), rows whose files' episodes reach the evaluation goal in 94.6% (umaze), 23.6%
+      noise): SPOT scores 0 at every evaluation from 5k to 50k steps on all six rows, in
+      both seeds (their logged Q within 1 of each other at 50k on each row), rows whose files' episodes reach the evaluation goal in 94.6% (umaze), 23.6%
       (umaze-diverse), 19.8% (medium-play), 6.8% (medium-diverse), 12.8% (large-play) and
       4.9% (large-diverse). Its logged mean Q (at the data's actions) on umaze falls from
       -5.3 at 5k to -22.3 at 50k; on the other five, where far fewer rows lie near the goal,
