@@ -23,6 +23,7 @@ import numpy as np
 from spot import antmaze
 from spot.data.d4rl import HDF5_ERRORS, OLD_LAYOUT, one_line
 from spot.data.dataset import Rows
+from spot.envs import env_of, family_of
 from spot.errors import DatasetError
 
 EPISODE_KEYS = ("actions", "rewards", "terminations", "truncations")
@@ -145,12 +146,12 @@ def _is_pointmaze(metadata: dict) -> bool:
 def _antmaze_origin(metadata: dict) -> np.ndarray | None:
     """D4RL's AntMaze origin (the start cell's centre, as the evaluation's observations have
     it) in the world frame of gymnasium-robotics' mazes, which Minari's AntMaze x, y are in
-    (`spot.antmaze.Maze.world_origin`). None where the metadata names no AntMaze maze (the id
-    first, as `spot.envs.env_of` picks the evaluation's maze)."""
-    names = f"{metadata.get('dataset_id')} {env_id_of(metadata)}"
-    if "antmaze" not in names.lower().replace("_", ""):
-        return None
-    maze = antmaze.MAZES.get(antmaze.maze_of(names) or "")
+    (`spot.antmaze.Maze.world_origin`). None where the metadata names no AntMaze maze; the
+    maze is the evaluation's, picked as `spot.data.load_views` picks it."""
+    name, env_id = f"minari:{metadata.get('dataset_id')}", env_id_of(metadata)
+    env_id = env_id if isinstance(env_id, str) else None  # another is refused on load
+    env = env_of(family_of(env_id) if env_id else family_of(name), name, env_id)
+    maze = antmaze.MAZES.get((env or "").removeprefix("antmaze-"))
     return None if maze is None else maze.world_origin()
 
 
