@@ -83,23 +83,24 @@ profiles:
 findings:
   quick:
     - >
-      AntMaze, on the regenerated files (recipe 2: the version-4 controller, D4RL's goal
-      noise): SPOT scores 0 at every evaluation from 5k to 50k steps on all six rows, in
-      both seeds (their logged Q within 1 of each other at 50k on each row), rows whose files' episodes reach the evaluation goal in 94.6% (umaze), 23.6%
-      (umaze-diverse), 19.8% (medium-play), 6.8% (medium-diverse), 12.8% (large-play) and
-      4.9% (large-diverse). Its logged mean Q (at the data's actions) on umaze falls from
-      -5.3 at 5k to -22.3 at 50k; on the other five, where far fewer rows lie near the goal,
-      from -8.6 to -9.7 at 5k to between -64.5 and -68.6 at 50k, still falling by 3.5 to 4
-      over the last 5k steps towards the -100 that a goal never reached is worth at discount 0.99 (SPOT's AntMaze
-      reward is 0 at the goal and -1 elsewhere). A yardstick run of the authors' code on the same file (thuml/SPOT at 4be91cc,
+      AntMaze, on the regenerated files (recipe 2: the version-4 controller, D4RL's goal noise):
+      SPOT scores 0 at every evaluation from 5k to 50k steps on all six rows, in both seeds
+      (their logged Q within 1 of each other at 50k on each row), rows whose files' episodes
+      reach the evaluation goal in 94.6% (umaze), 23.6% (umaze-diverse), 19.8% (medium-play),
+      6.8% (medium-diverse), 12.8% (large-play) and 4.9% (large-diverse). Its logged mean Q (at
+      the data's actions) on umaze falls from -5.3 at 5k to -22.3 at 50k; on the other five,
+      where far fewer rows lie near the goal, from -8.6 to -9.7 at 5k to between -64.5 and -68.6
+      at 50k, still falling by 3.5 to 4 over the last 5k steps towards the -100 that a goal
+      never reached is worth at discount 0.99 (SPOT's AntMaze reward is 0 at the goal and -1
+      elsewhere). A yardstick run of the authors' code on the same file (thuml/SPOT at 4be91cc,
       its SPOT.py and vae.py unmodified, run outside the repository: its VAE by train_vae.py's
       loop without state normalisation for 20k steps, as this profile's; main.py's AntMaze
       settings from configs/offline/antmaze-umaze.yml and its reward where(r = 1, 0, -1);
       evaluated in the suite's env, 10 episodes every 5k steps) also scores 0 at every
       evaluation to 50k, with Q at its policy's actions on a batch of the data's states -5.7 at
-      5k, -9.7 at 10k and -21.1 at 50k, beside the suite's -5.3, -9.7 and -22.3 (not the
-      same measure, the same course). So at 50k steps the 0 is SPOT's own on
-      this data, not the suite's; the paper's 93.5 is at 1M steps.
+      5k, -9.7 at 10k and -21.1 at 50k, beside the suite's -5.3, -9.7 and -22.3 (not the same
+      measure, the same course). So at 50k steps the 0 is SPOT's own on this data, not the
+      suite's; the paper's 93.5 is at 1M steps.
     - >
       AntMaze, on the first zoo/antmaze-umaze (recipe 1: the version-3 controller,
       gymnasium-robotics' goal noise, rewards at the goal cell's centre; its episodes reached
