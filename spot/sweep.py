@@ -111,12 +111,12 @@ def expand(spec: Spec, profile: Profile, members: int | None = None,
         row = profile.for_row(dataset)  # the profile as it applies to this row
         source, skipped = dataset_source(dataset, row)
         for method in spec.methods:
-            why = skipped
-            if why is None and row.methods is not None and method.key not in row.methods:
-                why = f"not in the {profile.name} profile"  # its description says why
+            left_out = skipped
+            if left_out is None and row.methods is not None and method.key not in row.methods:
+                left_out = f"not in the {profile.name} profile"  # its description says why
             for group in groups:
-                if why:
-                    cells += [Cell(method, dataset, seed, None, None, None, why)
+                if left_out:
+                    cells += [Cell(method, dataset, seed, None, None, None, left_out)
                               for seed in group]
                     continue
                 train = TrainConfig(
