@@ -5,10 +5,12 @@ import argparse
 import errno
 import json
 import re
+import signal
 import sys
+import threading
 
 from spot.config import COMPILE_MODES, PRECISIONS
-from spot.errors import SpotError
+from spot.errors import SpotError, Stopped
 from spot.executors import EXECUTORS
 
 
@@ -679,8 +681,17 @@ REFUSALS = {errno.ENOSPC, errno.EROFS, getattr(errno, "EDQUOT", errno.ENOSPC)}
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # SIGTERM (`kill`, a scheduler's time limit) stops a command as Ctrl-C does: the runs in
+    # training checkpoint where they are (spot.train), an engine stops its workers, files
+    # being written are finished or left as they were.
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, Stopped.handler) if main_thread else None
     try:
         return args.func(args)
+    except Stopped as stopped:
+        name = signal.Signals(stopped.signum).name
+        print(f"spot: stopped by {name}; rerun the same command to resume", file=sys.stderr)
+        return 128 + stopped.signum
     except SpotError as error:
         print(f"spot: error: {error}", file=sys.stderr)
         return 2
@@ -695,6 +706,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("spot: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -11,3 +11,17 @@ class DatasetError(SpotError):
 
 class RunBusy(SpotError):
     """A run directory another process is training (its ``train.lock`` is held)."""
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGTERM, as the CLI turns it into an exception: the command stops as on Ctrl-C
+    (cleanly, each run checkpointed where it was) and exits with 128 + the signal's number."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+    @classmethod
+    def handler(cls, signum: int, frame) -> None:
+        """The SIGTERM handler of the CLI and of the process executor's workers."""
+        raise cls(signum)

@@ -20,6 +20,8 @@ Adding an executor is a class here and its line in `EXECUTORS`.
 from __future__ import annotations
 
 import os
+import signal
+import sys
 import tempfile
 import time
 import traceback
@@ -29,7 +31,7 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from pathlib import Path
 
-from spot.errors import RunBusy, SpotError
+from spot.errors import RunBusy, SpotError, Stopped
 from spot.runs import RunDir
 
 
@@ -118,7 +120,8 @@ class ProcessExecutor:
 
     def _open(self) -> None:
         for _ in range(3):
-            pool = ProcessPoolExecutor(self.slots, mp_context=get_context("spawn"))
+            pool = ProcessPoolExecutor(self.slots, mp_context=get_context("spawn"),
+                                       initializer=_worker_started)
             try:
                 _start_workers(pool, self.slots)
             except BrokenProcessPool as error:  # before any run: no run lost, try again
@@ -140,13 +143,13 @@ class ProcessExecutor:
     def submit(self, cell) -> None:
         if self._pool is None:
             self._open()
-        arguments = (cell.config, str(cell.run_dir), self.threads)
+        arguments = (train_cell, cell.config, str(cell.run_dir), self.threads)
         try:
-            future = self._pool.submit(train_cell, *arguments)
+            future = self._pool.submit(_train_in_worker, *arguments)
         except BrokenProcessPool:  # a worker died since the last wait
             self._broke()
             self._open()
-            future = self._pool.submit(train_cell, *arguments)
+            future = self._pool.submit(_train_in_worker, *arguments)
         self._running[future] = cell
 
     def wait(self) -> list[tuple]:
@@ -180,6 +183,35 @@ class ProcessExecutor:
     def __exit__(self, *exc) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
+
+
+_training = False  # in a worker process: whether it is in a run's task now
+
+
+def _worker_started() -> None:
+    # Ctrl-C reaches the whole process group: the engine answers it by stopping its workers
+    # with SIGTERM, the one signal a worker acts on.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_stopped)
+
+
+def _worker_stopped(signum: int, frame) -> None:
+    """SIGTERM in a worker (`cancel` stops them so): a run in training ends as under the CLI,
+    checkpointed at its step (spot.train) and out of its task; an idle worker just exits.
+    Either way the worker leaves its pool cleanly."""
+    if _training:
+        raise Stopped(signum)
+    sys.exit(128 + signum)
+
+
+def _train_in_worker(train, config: dict, run_dir: str, threads: int | None) -> dict:
+    """``train`` (`train_cell`, as the engine names it) in a worker process."""
+    global _training
+    _training = True
+    try:
+        return train(config, run_dir, threads)
+    finally:
+        _training = False
 
 
 def _check_in(directory: str, workers: int) -> int:

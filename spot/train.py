@@ -4,7 +4,11 @@ A run is a directory (see `spot.runs`). Training state is checkpointed every ``c
 steps (default: every evaluation) together with the metric rows so far and every RNG state, so a
 run killed at any point and restarted with the same config continues from its last checkpoint
 and ends with the same metrics, bit for bit, as a run that was never interrupted; ``metrics.csv``
-is rewritten at every evaluation and, on resume, from the checkpoint's rows.
+is rewritten at every evaluation and, on resume, from the checkpoint's rows. SIGINT and SIGTERM
+(Ctrl-C, `kill`, a scheduler's time limit) are held during the training loop until the step in
+progress ends: the run checkpoints there, with its half-logged window, and the signal then does
+what it would have done, so such a stop loses nothing; only a kill -9 loses the steps since the
+last checkpoint.
 Metrics are averaged on the device over ``log_every`` steps; nothing synchronises with the host
 in between.
 """
@@ -16,7 +20,9 @@ import datetime
 import hashlib
 import io
 import random
+import signal
 import sys
+import threading
 import time
 import zipfile
 from functools import partial
@@ -127,6 +133,31 @@ def _check_env_version(path: Path, env: str, recorded: int | None) -> None:
         raise SpotError(f"{path}: a run on version {recorded} of env {env}, which is now "
                         f"version {version} (its dynamics, reward or observation changed); move "
                         "the run directory away to start over")
+
+
+@contextlib.contextmanager
+def held_stop_signals():
+    """Hold SIGINT and SIGTERM: a signal that arrives inside the block is noted in the list
+    it yields, not acted on; when the block ends, the first one noted is raised again under
+    the handler that was in place before (a KeyboardInterrupt, the CLI's stop, a host's own
+    handler, or the end of the process, as that signal would have done). Signals ignored here
+    (a job started in the background ignores SIGINT) stay ignored; outside the main thread,
+    where Python cannot handle signals, the block holds nothing."""
+    received: list[int] = []
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            handler = signal.getsignal(signum)
+            if handler is not None and handler != signal.SIG_IGN:
+                previous[signum] = handler
+                signal.signal(signum, lambda number, frame: received.append(number))
+    try:
+        yield received
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        if received:
+            signal.raise_signal(received[0])
 
 
 # What every resume checkpoint holds (a checkpoint is a zip file of torch records).
@@ -351,9 +382,11 @@ class Trainer:
         # run is reproducible only segment by segment.
         self.run.record_segment(step, LOADED_COMMIT, machine())
 
-        sums: dict[str, torch.Tensor] = {}
-        counts: dict[str, int] = {}
-        episode_returns: list[float] = []
+        # The log window in progress: empty at every checkpoint but one made on a signal
+        window = state.get("window", {}) if state is not None else {}
+        sums: dict[str, torch.Tensor] = window.get("sums", {})
+        counts: dict[str, int] = window.get("counts", {})
+        episode_returns: list[float] = window.get("episode_returns", [])
         checkpoint_every = self.checkpoint_every or t.checkpoint_every or t.eval_every
         divergence_q = getattr(agent_config, "divergence_q", t.divergence_threshold)
         name = dataset.name if dataset else f"{t.env} (online)"
@@ -361,75 +394,95 @@ class Trainer:
                    desc=f"{t.algo} {name}", mininterval=1.0, dynamic_ncols=True)
         started = time.perf_counter() - elapsed
         stop = min(t.steps, self.stop_at or t.steps)
-        while step < stop and not all(d is not None for d in diverged_at):
-            learn = True
+
+        def save_checkpoint():
+            state = {"hash": digest, "step": step, "agent": agent.state_dict(),
+                     "rows": rows, "normalizer": normalizer.state_dict(),
+                     "diverged_at": diverged_at, "rng": _rng_state(),
+                     "elapsed_s": time.perf_counter() - started, "data_checksum": checksum,
+                     "env_version": info.version,
+                     "window": {"sums": sums, "counts": counts,
+                                "episode_returns": episode_returns}}
             if feed is not None:
-                if step < t.random_steps:
-                    actions = (torch.rand(t.members, act_dim) * 2 - 1) * info.max_action
-                    actions = actions.numpy()
-                else:
-                    actions = stochastic(feed.observations[:, None])[:, 0]
-                episode_returns += feed.step(actions)
-                learn = step >= t.random_steps
-            if learn:
-                with update_context(device, t.precision, agent_config):
-                    metrics = agent.update(sample(), step)
-                for key, value in metrics.items():
-                    value = value.float()  # bf16 metrics would lose the sum over a window
-                    sums[key] = sums[key] + value if key in sums else value.clone()
-                    counts[key] = counts.get(key, 0) + 1
-            step += 1
-            bar.update(1)
-            evaluate = step % t.eval_every == 0 or step == t.steps
-            checkpoint = step % checkpoint_every == 0 or step == stop
-            if not (evaluate or checkpoint or step % t.log_every == 0):
-                continue
-            means = {key: (sums[key] / counts[key]).cpu().numpy() for key in sums}
-            sums.clear()
-            counts.clear()
-            new_rows = [{"step": step, "member": k} | {key: float(v[k]) for key, v in means.items()}
-                        for k in range(t.members)]
-            for k in range(t.members):
-                values = np.array([v[k] for v in means.values()])
-                if diverged_at[k] is None and (not np.isfinite(values).all() or abs(
-                        means.get("q_mean", np.zeros(t.members))[k]) > divergence_q):
-                    diverged_at[k] = step
-            newly_diverged = step in diverged_at
-            if episode_returns:
-                for row in new_rows:
-                    row["train_return"] = float(np.mean(episode_returns))
-                episode_returns.clear()
-            if evaluate:
-                self._evaluate(evaluator, deterministic, ref_scores, new_rows, "eval")
-                if t.eval_stochastic:
-                    self._evaluate(evaluator, stochastic, ref_scores, new_rows,
-                                   "eval_stochastic")
-                if t.probe_size:
-                    for key, values in probe(agent, *probe_pairs).items():
-                        for row, value in zip(new_rows, values, strict=True):
-                            row[key] = float(value)
-                for row, at in zip(new_rows, diverged_at, strict=True):
-                    if at is not None and at < step:  # the other members train on (K > 1)
-                        for key in [key for key in row if key.startswith("eval")]:
-                            del row[key]
-                scores = [r["eval_score"] for r in new_rows if "eval_score" in r]
-                bar.set_postfix(score=f"{np.mean(scores):.1f}" if scores else "diverged")
-            if t.snapshot_every and step % t.snapshot_every == 0:
-                snapshots = self.run.path / "snapshots"
-                snapshots.mkdir(exist_ok=True)
-                atomic_torch_save(snapshots / f"step_{step:08d}.pt", agent.policy_state_dict())
-            rows += new_rows
-            if checkpoint or newly_diverged:
-                state = {"hash": digest, "step": step, "agent": agent.state_dict(),
-                         "rows": rows, "normalizer": normalizer.state_dict(),
-                         "diverged_at": diverged_at, "rng": _rng_state(),
-                         "elapsed_s": time.perf_counter() - started, "data_checksum": checksum,
-                         "env_version": info.version}
+                state |= {"buffer": feed.buffer.state_dict(), "feed": feed.state_dict()}
+            atomic_torch_save(self.run.checkpoint_path, state)
+
+        def stopped_by(signum: int):
+            bar.close()
+            print(f"spot: {self.run.path}: {signal.Signals(signum).name} at step {step:,}: "
+                  "checkpointed there; the same command resumes the run", file=sys.stderr)
+
+        with held_stop_signals() as stop_signals:
+            while step < stop and not all(d is not None for d in diverged_at):
+                learn = True
                 if feed is not None:
-                    state |= {"buffer": feed.buffer.state_dict(), "feed": feed.state_dict()}
-                atomic_torch_save(self.run.checkpoint_path, state)
-            if checkpoint or evaluate:
-                atomic_write_text(self.run.metrics_path, metrics_csv(rows))
+                    if step < t.random_steps:
+                        actions = (torch.rand(t.members, act_dim) * 2 - 1) * info.max_action
+                        actions = actions.numpy()
+                    else:
+                        actions = stochastic(feed.observations[:, None])[:, 0]
+                    episode_returns += feed.step(actions)
+                    learn = step >= t.random_steps
+                if learn:
+                    with update_context(device, t.precision, agent_config):
+                        metrics = agent.update(sample(), step)
+                    for key, value in metrics.items():
+                        value = value.float()  # bf16 metrics would lose the sum over a window
+                        sums[key] = sums[key] + value if key in sums else value.clone()
+                        counts[key] = counts.get(key, 0) + 1
+                step += 1
+                bar.update(1)
+                evaluate = step % t.eval_every == 0 or step == t.steps
+                checkpoint = step % checkpoint_every == 0 or step == stop
+                if not (evaluate or checkpoint or step % t.log_every == 0):
+                    if stop_signals:  # between two log rows: the window goes in the checkpoint
+                        save_checkpoint()
+                        stopped_by(stop_signals[0])
+                        break
+                    continue
+                means = {key: (sums[key] / counts[key]).cpu().numpy() for key in sums}
+                sums.clear()
+                counts.clear()
+                new_rows = [{"step": step, "member": k}
+                            | {key: float(v[k]) for key, v in means.items()}
+                            for k in range(t.members)]
+                for k in range(t.members):
+                    values = np.array([v[k] for v in means.values()])
+                    if diverged_at[k] is None and (not np.isfinite(values).all() or abs(
+                            means.get("q_mean", np.zeros(t.members))[k]) > divergence_q):
+                        diverged_at[k] = step
+                newly_diverged = step in diverged_at
+                if episode_returns:
+                    for row in new_rows:
+                        row["train_return"] = float(np.mean(episode_returns))
+                    episode_returns.clear()
+                if evaluate:
+                    self._evaluate(evaluator, deterministic, ref_scores, new_rows, "eval")
+                    if t.eval_stochastic:
+                        self._evaluate(evaluator, stochastic, ref_scores, new_rows,
+                                       "eval_stochastic")
+                    if t.probe_size:
+                        for key, values in probe(agent, *probe_pairs).items():
+                            for row, value in zip(new_rows, values, strict=True):
+                                row[key] = float(value)
+                    for row, at in zip(new_rows, diverged_at, strict=True):
+                        if at is not None and at < step:  # the other members train on (K > 1)
+                            for key in [key for key in row if key.startswith("eval")]:
+                                del row[key]
+                    scores = [r["eval_score"] for r in new_rows if "eval_score" in r]
+                    bar.set_postfix(score=f"{np.mean(scores):.1f}" if scores else "diverged")
+                if t.snapshot_every and step % t.snapshot_every == 0:
+                    snapshots = self.run.path / "snapshots"
+                    snapshots.mkdir(exist_ok=True)
+                    atomic_torch_save(snapshots / f"step_{step:08d}.pt", agent.policy_state_dict())
+                rows += new_rows
+                if checkpoint or newly_diverged or stop_signals:
+                    save_checkpoint()
+                if checkpoint or evaluate or stop_signals:
+                    atomic_write_text(self.run.metrics_path, metrics_csv(rows))
+                if stop_signals:
+                    stopped_by(stop_signals[0])
+                    break
         bar.close()
         evaluator.close()
         if step < t.steps and not all(d is not None for d in diverged_at):

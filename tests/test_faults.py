@@ -15,9 +15,11 @@ import os
 import random
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -279,10 +281,15 @@ def _cut(path: Path) -> None:
 
 
 def _flip(path: Path) -> None:
-    """One byte changed mid-file: in a checkpoint, inside a tensor, which torch.load would
-    load as another number."""
+    """One byte changed in the middle of the checkpoint's largest record, a tensor, which
+    torch.load would load as another number (not in the padding between records, which no
+    CRC covers and nothing reads)."""
+    with zipfile.ZipFile(path) as archive:
+        record = max(archive.infolist(), key=lambda info: info.file_size)
     data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0x10
+    header = record.header_offset  # its local header: name and extra-field lengths at 26
+    name_length, extra_length = struct.unpack_from("<HH", data, header + 26)
+    data[header + 30 + name_length + extra_length + record.file_size // 2] ^= 0x10
     path.write_bytes(bytes(data))
 
 

@@ -449,6 +449,45 @@ def test_killing_the_engine_loses_nothing_and_recomputes_nothing(tiny_spec):
                for p in runs.glob("*/result.json"))
 
 
+def test_sigterm_to_the_engine_checkpoints_each_run_in_training_and_fails_none(tiny_spec):
+    """`kill ENGINE` (a scheduler's time limit): the engine stops its workers, each run in
+    training checkpoints the step it was at, the engine exits with 143, no run is recorded
+    as failed, and the same command trains the rest."""
+    tiny_spec.write_text(TINY.replace("steps: 200", "steps: 4000").replace(
+        "eval_every: 100", "eval_every: 500"))
+    command = [sys.executable, "-m", "spot.cli", "reproduce", str(tiny_spec), "--profile",
+               "smoke", "--executor", "process", "--jobs", "2"]
+    env = os.environ | {"SPOT_RUNS_DIR": str(tiny_spec.parent / "runs")}
+    process = subprocess.Popen(command, cwd=tiny_spec.parent, env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    runs = tiny_spec.parent / "runs"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and not list(runs.glob("*/checkpoint.pt")):
+        time.sleep(0.05)
+    time.sleep(0.5)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 128 + signal.SIGTERM
+    stops = re.findall(r"spot: (\S+): SIGTERM at step (\d+): checkpointed there", err)
+    assert stops, err
+    for run_dir, step in stops:
+        assert not Path(run_dir, "result.json").exists()
+        assert torch_step(Path(run_dir, "checkpoint.pt")) == int(step)
+        assert int(step) % 500, "stopped on an evaluation: the test shows nothing held"
+    assert not list(runs.glob("*/failed.json"))
+    assert err.strip().splitlines()[-1] == (
+        "spot: stopped by SIGTERM; rerun the same command to resume")
+    assert "Traceback" not in err and "leaked" not in err  # the workers left cleanly
+    subprocess.run(command, cwd=tiny_spec.parent, env=env, check=True, capture_output=True)
+    assert len(list(runs.glob("*/result.json"))) == 4
+
+
+def torch_step(path: Path) -> int:
+    import torch
+
+    return torch.load(path, weights_only=False)["step"]
+
+
 def test_an_unfinished_run_shows_its_progress_but_no_score(tiny_spec):
     from spot.report import build_report, collect
 

@@ -119,6 +119,86 @@ def test_kill_minus_nine_then_resume_gives_the_uninterrupted_result(tmp_path):
     assert resumed["members"] == whole["members"]
 
 
+def _interrupt_at(monkeypatch, update: int):
+    """Send this process SIGINT during its ``update``-th gradient step (counted from 1)."""
+    from spot import train
+
+    calls = []
+    context = train.update_context
+
+    def counting(*args):
+        calls.append(None)
+        if len(calls) == update:
+            os.kill(os.getpid(), signal.SIGINT)
+        return context(*args)
+
+    monkeypatch.setattr(train, "update_context", counting)
+    # Python's own handler, also where the test runner ignores SIGINT in its workers
+    return signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+@pytest.mark.parametrize(("step", "online"), [(130, False), (200, False), (150, False),
+                                             (370, True)])
+def test_a_signal_checkpoints_the_step_it_came_in_and_the_resumed_run_is_the_whole_run(
+        tmp_path, monkeypatch, capsys, step, online):
+    """Mid-way through a log window (130), on an evaluation (200), on a log row (150), and
+    online mid-episode with its returns half-logged (370): the run stops after that step
+    with a checkpoint of it, the signal then does what it would have (here a
+    KeyboardInterrupt), and the resumed run ends as one never stopped."""
+    settings = (dict(algo="sac", env="hopper", online=True, random_steps=300, log_every=50,
+                     eval_every=200, eval_episodes=1, steps=400) if online
+                else dict(log_every=50))
+    overrides = {"hidden": [64, 64]} if online else {}
+    run_config = (resolve_config(TrainConfig(**settings), overrides) if online
+                  else config(**settings))
+    Trainer(run_config, tmp_path / "whole", progress=False).fit()
+    # online, the first 300 steps take random actions and no gradient step
+    previous = _interrupt_at(monkeypatch, step - 300 if online else step)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            Trainer(run_config, tmp_path / "stopped", progress=False).fit()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    state = torch.load(tmp_path / "stopped" / "checkpoint.pt", weights_only=False)
+    assert state["step"] == step
+    assert f"SIGINT at step {step}: checkpointed there" in capsys.readouterr().err
+    assert not (tmp_path / "stopped" / "result.json").exists()
+    monkeypatch.undo()
+    Trainer(run_config, tmp_path / "stopped", progress=False).fit()
+    whole, stopped = ((tmp_path / run / "metrics.csv").read_text() for run in ("whole",
+                                                                              "stopped"))
+    assert stopped == whole
+
+
+def test_sigterm_checkpoints_then_ends_the_process_as_sigterm_does(tmp_path):
+    """`kill` (a scheduler's time limit, the end of a session): the run checkpoints the step
+    in progress and says so, the command exits with 143 (128 + SIGTERM), and the same command
+    then resumes the run to the uninterrupted result."""
+    steps = ["--steps", "900", "--eval-every", "300", "--log-every", "150"]
+    command = [sys.executable, "-m", "spot.cli", "train", *ARGS, *steps]
+    subprocess.run([*command, "--out", str(tmp_path / "whole")], check=True,
+                   capture_output=True)
+    stopped = tmp_path / "stopped"
+    process = subprocess.Popen([*command, "--out", str(stopped)], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (stopped / "checkpoint.pt").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=60)
+    assert not (stopped / "result.json").exists(), "the run finished before the signal"
+    assert process.returncode == 128 + signal.SIGTERM
+    step = torch.load(stopped / "checkpoint.pt", weights_only=False)["step"]
+    assert err.strip().splitlines()[-2:] == [
+        f"spot: {stopped}: SIGTERM at step {step}: checkpointed there; the same command "
+        "resumes the run", "spot: stopped by SIGTERM; rerun the same command to resume"]
+    assert 300 < step < 900
+    subprocess.run([*command, "--out", str(stopped)], check=True, capture_output=True)
+    assert (stopped / "metrics.csv").read_text() == (tmp_path / "whole" / "metrics.csv").read_text()
+
+
 def test_checkpoint_cadence_is_no_part_of_the_run(tmp_path, monkeypatch):
     from spot import train
 
