@@ -170,12 +170,20 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         return 0
     options = {"address": args.address, "cpus_per_run": args.cpus_per_run,
                "gpus_per_run": args.gpus_per_run, "retries": args.retries}
-    counts = run_grid(cells, executor=args.executor, jobs=args.jobs, options=options)
-    if spec.support:  # the measured constraint strength of each run finished here
+    measure = None
+    if spec.support:  # the measured constraint strength, from each finished run's checkpoint
         from spot.support import measure_runs, settings_for
 
-        measure_runs(cells, settings_for(spec.support, spec.profile(args.profile)),
-                     args.device, show=lambda line: print(line, file=sys.stderr))
+        settings = settings_for(spec.support, spec.profile(args.profile))
+
+        def measure(*some):  # as each run ends here, and at the end those finished elsewhere
+            measure_runs(some or cells, settings, args.device,
+                         show=lambda line: print(line, file=sys.stderr))
+
+    counts = run_grid(cells, executor=args.executor, jobs=args.jobs, options=options,
+                      on_trained=measure)
+    if measure is not None:
+        measure()
     out = build_report(spec, args.profile, members=args.members)
     print(f"report: {out / 'report.md'}")
     if away := counts["elsewhere"]:

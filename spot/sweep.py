@@ -218,7 +218,7 @@ def _heartbeat(stop: threading.Event, every_s: float, show) -> None:
 
 def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
              stream=None, threads: int | None = None, heartbeat_s: float = 600.0,
-             options: dict | None = None) -> dict[str, int]:
+             options: dict | None = None, on_trained=None) -> dict[str, int]:
     """Train every runnable run of the cells that has no result yet (once for the cells that
     share it, packed seeds) on the executor ``executor`` (`spot.executors`; ``options`` are
     its own, such as Ray's address); report progress over the grid's runs (to ``stream``,
@@ -227,7 +227,10 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
     invocation (behaviour-model fits and evaluations included in the time, not in the
     steps). A run another process is training (a second engine on the same runs directory)
     is skipped and counted as ``elsewhere``: neither done nor failed, until it finishes. A
-    run another process finished counts as done from the next progress line."""
+    run another process finished counts as done from the next progress line.
+    ``on_trained(cell)`` is called in this process as each run this process trained ends,
+    finished or diverged, before the next progress line: what a spec derives from a run's
+    checkpoint is derived then, not only if the whole grid ends here."""
     stream = stream or sys.stderr
     first_cells: dict[Path, Cell] = {}  # one cell per run: the first of its seeds
     for cell in cells:
@@ -311,6 +314,8 @@ def run_grid(cells: list[Cell], executor: str = "local", jobs: int = 1,
             show(cell, f"failed ({result['reason']})")
         else:
             counts["done"] += 1
+            if on_trained is not None and id(cell) not in away:
+                on_trained(cell)
             score = result.get("normalized_score")
             show(cell, f"{result['status']}, score {score:.1f}" if score is not None
                  else result["status"])

@@ -81,6 +81,30 @@ def test_support_is_measured_per_run_and_reported_beside_the_scores(grid, capsys
     assert "| not measured" in (out / "report.md").read_text()
 
 
+def test_a_run_is_measured_as_it_ends_not_only_when_the_grid_does(grid, monkeypatch,
+                                                                   capsys):
+    """A grid stopped after its first run (Ctrl-C at the second): the first run's support.json
+    is written already, from its checkpoint, which a fresh clone would not have."""
+    from spot import executors
+    from spot.sweep import expand
+
+    trained, real = [], executors.train_cell
+
+    def first_then_stop(*arguments):
+        if trained:
+            raise KeyboardInterrupt
+        trained.append(arguments[1])
+        return real(*arguments)
+
+    monkeypatch.setattr(executors, "train_cell", first_then_stop)
+    assert main(["reproduce", str(grid), "--profile", "smoke"]) == 130
+    spec = load_spec(str(grid))
+    measured = [c.run_dir for c in expand(spec, spec.profile("smoke"))
+                if (c.run_dir / "support.json").is_file()]
+    assert [str(path) for path in measured] == trained
+    assert capsys.readouterr().err.count("support: measuring") == 1
+
+
 def test_the_policy_of_the_data_scores_the_data_level(grid, monkeypatch):
     """A policy that acts exactly as the data does gets the data's own log-density: the
     policy and the data are scored by one model on the same states."""
