@@ -97,18 +97,26 @@ def test_the_training_guard_is_reentrant_within_a_process(tmp_path):
         assert Trainer(config(steps=200), run, progress=False).fit()["status"] == "finished"
 
 
-def test_kill_minus_nine_then_resume_gives_the_uninterrupted_result(tmp_path):
+def _whole_then_one_past_its_first_checkpoint(tmp_path, name: str, stderr=None):
+    """`spot train` run whole into ``whole``, then the same command into ``name``, returned
+    (command, process, run directory) once that run has its first checkpoint (at step 300 of
+    900) and trains on past it."""
     steps = ["--steps", "900", "--eval-every", "300", "--log-every", "150"]
     command = [sys.executable, "-m", "spot.cli", "train", *ARGS, *steps]
     subprocess.run([*command, "--out", str(tmp_path / "whole")], check=True,
                    capture_output=True)
-    killed = tmp_path / "killed"
-    process = subprocess.Popen([*command, "--out", str(killed)], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+    run = tmp_path / name
+    process = subprocess.Popen([*command, "--out", str(run)], stdout=subprocess.DEVNULL,
+                               stderr=stderr or subprocess.DEVNULL, text=True)
     deadline = time.monotonic() + 120
-    while not (killed / "checkpoint.pt").exists() and time.monotonic() < deadline:
+    while not (run / "checkpoint.pt").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
-    time.sleep(0.3)  # die somewhere between two checkpoints
+    time.sleep(0.3)  # somewhere between two checkpoints
+    return command, process, run
+
+
+def test_kill_minus_nine_then_resume_gives_the_uninterrupted_result(tmp_path):
+    command, process, killed = _whole_then_one_past_its_first_checkpoint(tmp_path, "killed")
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
     assert not (killed / "result.json").exists(), "the run finished before it was killed"
@@ -175,17 +183,8 @@ def test_sigterm_checkpoints_then_ends_the_process_as_sigterm_does(tmp_path):
     """`kill` (a scheduler's time limit, the end of a session): the run checkpoints the step
     in progress and says so, the command exits with 143 (128 + SIGTERM), and the same command
     then resumes the run to the uninterrupted result."""
-    steps = ["--steps", "900", "--eval-every", "300", "--log-every", "150"]
-    command = [sys.executable, "-m", "spot.cli", "train", *ARGS, *steps]
-    subprocess.run([*command, "--out", str(tmp_path / "whole")], check=True,
-                   capture_output=True)
-    stopped = tmp_path / "stopped"
-    process = subprocess.Popen([*command, "--out", str(stopped)], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (stopped / "checkpoint.pt").exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.3)
+    command, process, stopped = _whole_then_one_past_its_first_checkpoint(
+        tmp_path, "stopped", stderr=subprocess.PIPE)
     process.send_signal(signal.SIGTERM)
     _, err = process.communicate(timeout=60)
     assert not (stopped / "result.json").exists(), "the run finished before the signal"
