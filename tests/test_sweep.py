@@ -488,6 +488,19 @@ def torch_step(path: Path) -> int:
     return torch.load(path, weights_only=False)["step"]
 
 
+def test_a_spec_that_gives_only_the_papers_seeds_claims_no_paper_values(tiny_spec):
+    """Figure 7's spec: `paper: {seeds: 3}` and no paper file. Its report names the paper's
+    seeds and promises no paper value, difference or tick it does not have."""
+    from spot.report import build_report
+
+    tiny_spec.write_text(TINY.replace("figure: bars", "figure: bars\npaper: {seeds: 3}"))
+    spec = load_spec(str(tiny_spec))
+    report = (build_report(spec, "smoke") / "report.md").read_text()
+    assert "the paper used 3" in report
+    assert "paper's value" not in report and "black ticks" not in report
+    assert "differences from the paper" not in report
+
+
 def test_an_unfinished_run_shows_its_progress_but_no_score(tiny_spec):
     from spot.report import build_report, collect
 

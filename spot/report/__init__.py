@@ -443,6 +443,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
     # A profile whose data pattern has no {level} (smoke: random data for every row) trains
     # no row on its own dataset: the paper's value is shown, a difference would mean nothing.
     own_data = profile.trains_rows_on_their_own_data()
+    compared = bool(spec.paper.get("file"))  # paper values (a spec may give its seeds only)
     summary = summarize(spec, frame, compare=own_data)
     out = out_root / spec.name / profile_name
     out.mkdir(parents=True, exist_ok=True)
@@ -484,7 +485,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                          "paper)." if own_data else
                          f"; below it the paper's value, for reference only: this profile "
                          f"trains every row on `{profile.data}` data, not the row's own "
-                         f"dataset, so no difference is given.") if spec.paper else "."),
+                         f"dataset, so no difference is given.") if compared else "."),
         "behavior_steps": _behavior_steps(frame),
         "data_sources": _joined(frame.get("data_source", [])) + f" (`{profile.data}`"
         + (f", {profile.size:,} rows" if profile.size else "") + ")",
@@ -495,7 +496,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
         "finished": f"{finished.min()} to {finished.max()}" if len(finished) else "none yet",
         "data_note": ("Zoo data is generated locally on gymnasium v5 with D4RL's recipe: it is "
                       "not D4RL" + (", so differences from the paper mix the method and the "
-                                    "data." if spec.paper and own_data else ".")
+                                    "data." if compared and own_data else ".")
                       if profile.data.startswith("zoo/") else ""),
         "table": table.to_markdown(), "figure": figure,
         "late_table": late.to_markdown() if len(late) else "",
@@ -503,7 +504,7 @@ def build_report(spec: Spec, profile_name: str, out_root: Path = Path("reports")
                      f"{profile.late_span()}, mean ± std over seeds: less at the mercy of one "
                      f"evaluation than the table above.",
         "figure_caption": (f"{spec.title}: reproduction (bars, ± std over seeds)"
-                           + (" and paper (black ticks)" if spec.paper else "")
+                           + (" and paper (black ticks)" if compared else "")
                            if spec.figure == "bars" else
                            f"{spec.title}: each method's score (mean over seeds) against its "
                            "own knob, a line per dataset; the paper's values dashed, a knob "
