@@ -85,3 +85,24 @@ profiles:
     seeds: [0, 1, 2]
     eval_every: 5000
     eval_episodes: 10
+# What was checked about the quick profile's runs so far, and what was found (the report's
+# section); the profile is part-run, so these cover the finished cells only.
+findings:
+  quick:
+    - >
+      One seed a cell, 50k gradient steps on the zoo's files; the paper's values are 3 seeds
+      after 1M steps on D4RL's files. On the zoo's hopper-medium the two seeds of the
+      baselines' runs differ by 6 to 28 points at the last evaluation, so no gap here
+      between two knob values of one method, nor to the paper (BCQ Phi 0.02 -12.3, 0.05
+      -16.0, 0.1 +0.2), is beyond seed noise yet.
+    - >
+      Within BCQ and within TD3+BC the measured constraint strength on hopper-medium moves
+      the way the knob says: BCQ Phi 0.02, 0.05, 0.1 at 0.26, 0.23, 0.14 nats and TD3+BC
+      alpha 1.0, 2.5, 4.0 at 0.25, 0.24, 0.22, all above the data's own actions (-0.07;
+      likely because each acts near the density's mode, not checked).
+    - >
+      BEAR eps 0.05 on hopper-medium scores 82.4 at 50k steps, 30.5 above the paper's 51.9,
+      with its whole-run mean at 47.1: it rose through the run (the baselines report's
+      findings). By the measure its actions are the loosest of the finished runs (-0.25
+      nats, below the data), although its dual variable sits at its clamp from 10k steps on
+      and the MMD stays above eps.
