@@ -692,8 +692,13 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM (`kill`, a scheduler's time limit) stops a command as Ctrl-C does: the runs in
     # training checkpoint where they are (spot.train), an engine stops its workers, files
     # being written are finished or left as they were.
-    main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, Stopped.handler) if main_thread else None
+    # A SIGTERM ignored by whoever started the command stays ignored, and one handled outside
+    # Python (getsignal gives None) is left alone.
+    previous = (signal.getsignal(signal.SIGTERM)
+                if threading.current_thread() is threading.main_thread() else None)
+    handled = previous is not None and previous != signal.SIG_IGN
+    if handled:
+        signal.signal(signal.SIGTERM, Stopped.handler)
     try:
         return args.func(args)
     except Stopped as stopped:
@@ -715,7 +720,7 @@ def main(argv: list[str] | None = None) -> int:
         print("spot: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130
     finally:
-        if main_thread:
+        if handled:
             signal.signal(signal.SIGTERM, previous)
 
 

@@ -138,26 +138,44 @@ def _check_env_version(path: Path, env: str, recorded: int | None) -> None:
 @contextlib.contextmanager
 def held_stop_signals():
     """Hold SIGINT and SIGTERM: a signal that arrives inside the block is noted in the list
-    it yields, not acted on; when the block ends, the first one noted is raised again under
-    the handler that was in place before (a KeyboardInterrupt, the CLI's stop, a host's own
-    handler, or the end of the process, as that signal would have done). Signals ignored here
-    (a job started in the background ignores SIGINT) stay ignored; outside the main thread,
-    where Python cannot handle signals, the block holds nothing."""
+    it yields, not acted on, and said so on standard error; when the block ends, the first
+    one noted is raised again under the handler that was in place before (a
+    KeyboardInterrupt, the CLI's stop, a host's own handler, or the end of the process, as
+    that signal would have done). A second signal is not held: it puts the handlers back and
+    acts at once (a step stuck in a simulator or on a device need not wait for kill -9). A
+    block that ends by an exception ends by that exception, a signal noted or not. Signals
+    ignored here (a job started in the background ignores SIGINT) stay ignored; outside the
+    main thread, where Python cannot handle signals, the block holds nothing."""
     received: list[int] = []
     previous = {}
+
+    def restore():
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        previous.clear()
+
+    def hold(signum: int, frame) -> None:
+        if received:
+            restore()
+            signal.raise_signal(signum)
+            return
+        received.append(signum)
+        print(f"spot: {signal.Signals(signum).name}: stopping once the step in progress ends "
+              "(send it again to stop at once, without a checkpoint of the steps since the "
+              "last one)", file=sys.stderr, flush=True)
+
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             handler = signal.getsignal(signum)
             if handler is not None and handler != signal.SIG_IGN:
                 previous[signum] = handler
-                signal.signal(signum, lambda number, frame: received.append(number))
+                signal.signal(signum, hold)
     try:
         yield received
     finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-        if received:
-            signal.raise_signal(received[0])
+        restore()
+    if received:
+        signal.raise_signal(received[0])
 
 
 # What every resume checkpoint holds (a checkpoint is a zip file of torch records).
@@ -480,22 +498,23 @@ class Trainer:
                     save_checkpoint()
                 if checkpoint or evaluate or stop_signals:
                     atomic_write_text(self.run.metrics_path, metrics_csv(rows))
-                if stop_signals:
+                ended = step >= stop or all(d is not None for d in diverged_at)
+                if stop_signals and not ended:  # a run that ended writes its result first
                     stopped_by(stop_signals[0])
                     break
-        bar.close()
-        evaluator.close()
-        if step < t.steps and not all(d is not None for d in diverged_at):
-            return {"status": "paused", "steps": step}
-        # Also when the last rows were logged past the last evaluation (every member
-        # diverged): the finished run's metrics are its checkpoint's rows, to the byte.
-        metrics = metrics_csv(rows)
-        atomic_write_text(self.run.metrics_path, metrics)
-        result = self._result(dataset, checksum, rows, step, diverged_at,
-                              time.perf_counter() - started)
-        result["metrics_sha256"] = hashlib.sha256(metrics.encode()).hexdigest()
-        self.run.write_result(result)
-        return result
+            bar.close()
+            evaluator.close()
+            if step < t.steps and not all(d is not None for d in diverged_at):
+                return {"status": "paused", "steps": step}
+            # Also when the last rows were logged past the last evaluation (every member
+            # diverged): the finished run's metrics are its checkpoint's rows, to the byte.
+            metrics = metrics_csv(rows)
+            atomic_write_text(self.run.metrics_path, metrics)
+            result = self._result(dataset, checksum, rows, step, diverged_at,
+                                  time.perf_counter() - started)
+            result["metrics_sha256"] = hashlib.sha256(metrics.encode()).hexdigest()
+            self.run.write_result(result)
+            return result
 
     def _checkpoint(self, digest: str, dataset: data.Dataset | None, checksum: str | None,
                     device: torch.device) -> dict | None:

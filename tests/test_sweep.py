@@ -470,6 +470,8 @@ def test_sigterm_to_the_engine_checkpoints_each_run_in_training_and_fails_none(t
     assert process.returncode == 128 + signal.SIGTERM
     stops = re.findall(r"spot: (\S+): SIGTERM at step (\d+): checkpointed there", err)
     assert stops, err
+    # every run that held the signal checkpointed on it (both workers, where both trained)
+    assert len(stops) == err.count("SIGTERM: stopping once the step in progress ends"), err
     for run_dir, step in stops:
         assert not Path(run_dir, "result.json").exists()
         assert torch_step(Path(run_dir, "checkpoint.pt")) == int(step)

@@ -17,7 +17,7 @@ from spot import zoo
 from spot.agents import Batch
 from spot.cli import main
 from spot.errors import SpotError
-from spot.train import TrainConfig, Trainer, resolve_config
+from spot.train import TrainConfig, Trainer, held_stop_signals, resolve_config
 
 ARGS = ["--algo", "td3_bc", "--dataset", "zoo/hopper-random", "--size", "3000",
         "--eval-episodes", "2", "--quiet"]
@@ -177,6 +177,58 @@ def test_a_signal_checkpoints_the_step_it_came_in_and_the_resumed_run_is_the_who
     whole, stopped = ((tmp_path / run / "metrics.csv").read_text() for run in ("whole",
                                                                               "stopped"))
     assert stopped == whole
+
+
+def test_a_signal_on_the_last_step_lets_the_run_write_its_result_first(tmp_path, monkeypatch,
+                                                                      capsys):
+    """The last step holds the final evaluation: a run stopped there has trained every step,
+    so it is finished, not left to be resumed (or lost with its checkpoint)."""
+    run_config = config()
+    Trainer(run_config, tmp_path / "whole", progress=False).fit()
+    previous = _interrupt_at(monkeypatch, run_config["train"]["steps"])
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            Trainer(run_config, tmp_path / "stopped", progress=False).fit()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert json.loads((tmp_path / "stopped" / "result.json").read_text())["status"] == "finished"
+    assert "checkpointed there" not in capsys.readouterr().err
+    whole, stopped = ((tmp_path / run / "metrics.csv").read_text() for run in ("whole",
+                                                                              "stopped"))
+    assert stopped == whole
+
+
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler (the test runner's workers ignore SIGINT), put back after."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_a_held_signal_is_said_and_a_second_one_acts_at_once(python_sigint, capsys):
+    reached = []
+    with pytest.raises(KeyboardInterrupt):
+        with held_stop_signals() as received:
+            signal.raise_signal(signal.SIGINT)  # runs the handler before it returns
+            reached.append("past the first")
+            signal.raise_signal(signal.SIGINT)
+            reached.append("past the second")
+    assert reached == ["past the first"] and received == [signal.SIGINT]
+    assert "SIGINT: stopping once the step in progress ends" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_an_error_in_the_held_block_is_not_hidden_by_the_held_signal(python_sigint):
+    """A checkpoint that cannot be written (a full disk) must say so, not 'stopped'."""
+    try:
+        with held_stop_signals():
+            signal.raise_signal(signal.SIGINT)
+            raise OSError("disk full")
+    except BaseException as error:  # a KeyboardInterrupt here would end the test session
+        raised = error
+    assert isinstance(raised, OSError) and str(raised) == "disk full"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_sigterm_checkpoints_then_ends_the_process_as_sigterm_does(tmp_path):
