@@ -36,7 +36,12 @@ Where this differs from the authors' code, on purpose:
 - the N actions per state from pi(s) and pi(s') are drawn from one forward pass of the policy
   on each state (theirs runs it on N copies of the state): the same distribution, less work;
 - log pi of an action uses the exact log |d tanh(u)/du| (theirs adds 1e-6 inside log(1 -
-  tanh(u)^2)); the warm-up's data actions on the bounds get atanh(1 - 1e-6) either way.
+  tanh(u)^2)); the warm-up's data actions on the bounds get atanh(1 - 1e-6) either way. The
+  two part only where |u| passes about 6: 0% of pi's draws on the zoo's hopper-medium
+  states at 20k steps (0.02% past 5);
+- the target critics start as copies of the critics (theirs are initialised apart; at tau
+  5e-3, under 1% of their start is left after 1k steps), and the warm-up is ``bc_steps``
+  steps (theirs counts 39,999 of its 40k).
 """
 from __future__ import annotations
 
