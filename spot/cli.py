@@ -10,7 +10,7 @@ import sys
 import threading
 
 from spot.config import COMPILE_MODES, PRECISIONS
-from spot.errors import SpotError, Stopped
+from spot.errors import SpotError, Stopped, python_handles
 from spot.executors import EXECUTORS
 
 
@@ -696,7 +696,7 @@ def main(argv: list[str] | None = None) -> int:
     # Python (getsignal gives None) is left alone.
     previous = (signal.getsignal(signal.SIGTERM)
                 if threading.current_thread() is threading.main_thread() else None)
-    handled = previous is not None and previous != signal.SIG_IGN
+    handled = python_handles(previous)
     if handled:
         signal.signal(signal.SIGTERM, Stopped.handler)
     try:

@@ -1,5 +1,7 @@
 """The error a user sees: one line that names the input at fault, and a non-zero exit."""
 
+import signal
+
 
 class SpotError(Exception):
     """A problem with the user's input (a file, an id, a flag). The CLI prints it as one line."""
@@ -25,3 +27,10 @@ class Stopped(KeyboardInterrupt):
     def handler(cls, signum: int, frame) -> None:
         """The SIGTERM handler of the CLI and of the process executor's workers."""
         raise cls(signum)
+
+
+def python_handles(handler) -> bool:
+    """Whether a signal's handler, as ``signal.getsignal`` gives it, is one Python may replace:
+    not a signal ignored by whoever started the process (SIG_IGN) and not one handled outside
+    Python (None)."""
+    return handler is not None and handler != signal.SIG_IGN

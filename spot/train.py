@@ -37,7 +37,7 @@ from spot.agents import Batch, algorithm
 from spot.config import TrainConfig, config_from_dict, resolve_config  # noqa: F401 - re-exported
 from spot.data.scores import D4RL_REF_SCORES, normalize
 from spot.envs import ENVS, env_info
-from spot.errors import SpotError
+from spot.errors import SpotError, python_handles
 from spot.evaluate import Evaluator
 from spot.machine import LOADED_COMMIT, machine
 from spot.normalization import StateNormalizer
@@ -167,7 +167,7 @@ def held_stop_signals():
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             handler = signal.getsignal(signum)
-            if handler is not None and handler != signal.SIG_IGN:
+            if python_handles(handler):
                 previous[signum] = handler
                 signal.signal(signum, hold)
     try:
@@ -430,8 +430,11 @@ class Trainer:
             print(f"spot: {self.run.path}: {signal.Signals(signum).name} at step {step:,}: "
                   "checkpointed there; the same command resumes the run", file=sys.stderr)
 
+        def all_diverged() -> bool:
+            return all(d is not None for d in diverged_at)
+
         with held_stop_signals() as stop_signals:
-            while step < stop and not all(d is not None for d in diverged_at):
+            while step < stop and not all_diverged():
                 learn = True
                 if feed is not None:
                     if step < t.random_steps:
@@ -498,13 +501,13 @@ class Trainer:
                     save_checkpoint()
                 if checkpoint or evaluate or stop_signals:
                     atomic_write_text(self.run.metrics_path, metrics_csv(rows))
-                ended = step >= stop or all(d is not None for d in diverged_at)
+                ended = step >= stop or all_diverged()
                 if stop_signals and not ended:  # a run that ended writes its result first
                     stopped_by(stop_signals[0])
                     break
             bar.close()
             evaluator.close()
-            if step < t.steps and not all(d is not None for d in diverged_at):
+            if step < t.steps and not all_diverged():
                 return {"status": "paused", "steps": step}
             # Also when the last rows were logged past the last evaluation (every member
             # diverged): the finished run's metrics are its checkpoint's rows, to the byte.
