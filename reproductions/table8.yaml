@@ -106,3 +106,23 @@ findings:
       findings). By the measure its actions are the loosest of the finished runs (-0.25
       nats, below the data), although its dual variable sits at its clamp from 10k steps on
       and the MMD stays above eps.
+    - >
+      BEAR eps 0.02 on hopper-medium scores 36.3 at 50k steps (whole run 40.0) against eps
+      0.05's 82.4 (47.1), yet the two runs trained almost the same policy. Both duals reach
+      the clamp (alpha = e^10) by 10k steps, and from there eps no longer enters the
+      policy's gradient (the actor minimises alpha x (MMD - eps); only the dual's update
+      sees eps, and it is clamped). Their logged MMD (0.152, 0.145, 0.141, 0.137, 0.134 at
+      10k to 50k steps) and mean Q (128.0 and 128.0 at 10k, 284.4 and 283.7 at 50k) agree to
+      the third digit, and so do their measured strengths (-0.24 and -0.25 nats). So at
+      these knob values eps is inactive on this data, and the 46-point gap at the last
+      evaluation is how far two near-identical BEAR policies' 10-episode scores can land
+      apart. The paper's 51.0 and 51.9 at eps 0.02 and 0.05 are close too. Not run yet: eps
+      0.1, where the paper's score falls to 1.9; the MMD here (0.13 at 50k) is still above
+      0.1, so its dual would likely sit at the clamp as well.
+    - >
+      PLAS on hopper-medium: latent bound 3.0 scores 73.9 at 50k steps (whole run 36.7)
+      against 2.0's 96.5 (52.3); the paper has 52.9 and 55.0. Both rose through the run
+      (3.0: 13 to 20 until 25k steps, then 35, 45, 56, 75, 74), so their last evaluations
+      sit far above their whole-run means. The measured strength moves the way the knob
+      says: the looser bound puts the policy's actions at -0.15 nats, below the data's
+      -0.07, against 2.0's 0.04.
