@@ -127,3 +127,9 @@ findings:
       first 20k steps, against 13 to 20 for bound 3.0 until 25k), so the whole-run means
       fall as the bound loosens; all three were still rising at 50k, far above the data's
       46.1.
+    - >
+      TD3+BC alpha 1.0 (its strongest constraint) on halfcheetah-medium-replay stands still
+      (2.2 at every evaluation to 30k steps, 8.7 at 50k; whole run 3.7) where alpha 2.5
+      reaches 45.9, as BC does on this file (2.3, the baselines report): the stronger
+      behaviour-cloning term pulls it toward the mean action over the file's mixture. Its
+      actions sit at -0.94 nats against the data's -2.10.
