@@ -125,11 +125,11 @@ findings:
       strength moves the way the knob says: 0.14, 0.04, -0.15 nats (data -0.07), the
       loosest bound below the data. The tightest bound learned earliest (43 to 59 over the
       first 20k steps, against 13 to 20 for bound 3.0 until 25k), so the whole-run means
-      fall as the bound loosens; all three were still rising at 50k, far above the data's
-      46.1.
+      fall as the bound loosens. All three end far above the data's 46.1 with their mean Q
+      still rising (bounds 1.0 and 3.0: up 4.7 and 4.9 over the last 5k steps).
     - >
       TD3+BC alpha 1.0 (its strongest constraint) on halfcheetah-medium-replay stands still
       (2.2 at every evaluation to 30k steps, 8.7 at 50k; whole run 3.7) where alpha 2.5
-      reaches 45.9, as BC does on this file (2.3, the baselines report): the stronger
-      behaviour-cloning term pulls it toward the mean action over the file's mixture. Its
-      actions sit at -0.94 nats against the data's -2.10.
+      reaches 45.9, as BC does on this file (2.3, the baselines report). Likely, not
+      checked: the stronger behaviour-cloning term pulls it toward the mean action over the
+      file's mixture, as it does BC. Its actions sit at -0.94 nats against the data's -2.10.
