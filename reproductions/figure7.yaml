@@ -45,7 +45,9 @@ profiles:
       walker2d-medium-replay, halfcheetah-medium-replay; on walker2d-medium its released
       lambda collapses, docs/results.md), 2 seeds, 50k steps, the behaviour VAE fitted 20k
       steps, as Table 7's quick profile, whose SPOT runs are this spec's L = 1 runs (the same
-      run directories): about 8 core-hours for L = 5 and 10
+      run directories). L = 5 and 10 cost about 22 core-hours at one thread a run on the
+      AMD EPYC that trained them (SPOT's step at L = 10 is about 8 times L = 1's), about
+      11 hours on its 2 cores
     datasets: [hopper-medium, walker2d-medium-replay, halfcheetah-medium-replay]
     data: "zoo/{env}-{level}"
     steps: 50000
