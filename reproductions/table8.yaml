@@ -133,3 +133,23 @@ findings:
       reaches 45.9, as BC does on this file (2.3, the baselines report). Likely, not
       checked: the stronger behaviour-cloning term pulls it toward the mean action over the
       file's mixture, as it does BC. Its actions sit at -0.94 nats against the data's -2.10.
+    - >
+      On halfcheetah-medium-replay too, the measured strength moves the way each knob says
+      (data -2.10 nats): TD3+BC alpha 1.0 and 4.0 at -0.94 and -1.36, SPOT lambda 0.1, 0.2
+      and 0.5 at -2.84, -1.94 and -1.44, PLAS latent bounds 1.0 and 3.0 at -3.80 and -9.15.
+      The scores barely move with it: SPOT 48.4, 48.9, 45.4 and TD3+BC alpha 4.0 45.9 at 50k
+      steps; PLAS 36.4, 37.4, 38.0 at bounds 1.0, 2.0, 3.0, against the paper's 40.7, 43.5,
+      44.3.
+    - >
+      On this file the data's level is the mean over a mixture, and the gaps between methods
+      come from its first half. Split by quarter of the file (a script outside the suite,
+      with the same evaluation model, states and importance samples, which reproduces each
+      run's `support.json`), the data's own actions score -5.55, -1.40, -1.02, -0.38 nats;
+      the first quarter is the SAC run's random start. On the last quarter, where the data is
+      the best policy's, every policy split this way is within 0.4 nats of the data but PLAS
+      at bound 3.0 (-2.25): TD3+BC alpha 1.0 and 4.0 at 0.02 and -0.18, SPOT lambda 0.1, 0.2
+      and 0.5 at -0.51, -0.19 and 0.01, PLAS bound 1.0 at -0.34. On the second quarter they
+      spread: TD3+BC -1.57 and -2.28, SPOT -4.15, -2.85 and -2.13, PLAS -5.65 and -12.88. Likely, not checked: a policy
+      that acts as the file's later, better policy does is off the data's density on the
+      states where the data's policy was still poor, so on replay files this measure
+      mostly says how a policy acts on the early states.
