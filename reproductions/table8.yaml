@@ -153,3 +153,11 @@ findings:
       that acts as the file's later, better policy does is off the data's density on the
       states where the data's policy was still poor, so on replay files this measure
       mostly says how a policy acts on the early states.
+    - >
+      SPOT on hopper-medium: lambda 0.05 (its weakest constraint here) falls over. It scored
+      1.1 to 2.9 at five of its ten evaluations (25k to 40k steps and at 50k; 44.2 at 45k),
+      whole run 15.8, where lambda 0.1, 0.2 and 0.5 end at 52.4, 47.4 and 41.1. Its mean Q
+      reached 216 by 10k steps, against 68 for lambda 0.2, then levelled at about 313; its
+      actions sit below the data (-0.36 nats against -0.07), where lambda 0.2 and 0.5 are
+      at 0.20 and 0.23. Likely, not checked: the weak penalty lets the actor follow an
+      overestimated Q off the data.
