@@ -123,8 +123,9 @@ findings:
       CQL on hopper-medium ends at 50.4 and 49.8 (50.1 ± 0.3), near the data's 46.1 and below
       D4RL's CQL level on hopper-medium-v2 (58.5, the IQL paper's Table 1, after 1M steps).
       Its scores swing between evaluations: seed 1 scored 89.1 at 15k steps and 73.3 at
-      45k, and its whole-run mean (57.8) is above its last evaluation; seed 0's is 46.5. Checked in their metrics: no divergence; the mean Q climbs smoothly to 249 and
-      250 at 50k steps (still rising, up 7 over the last 5k), the CQL penalty falls from 14.3
+      45k, and its whole-run mean (57.8) is above its last evaluation; seed 0's is 46.5.
+      Checked in their metrics: no divergence; the mean Q climbs smoothly to 249 and 250 at
+      50k steps (still rising, up 7 over the last 5k), the CQL penalty falls from 14.3
       to 8.1 and 8.2, and the entropy sits at its target (-3.0, minus the action dimension)
       from 25k steps on, with alpha at 0.21 to 0.25. Its actions score 0.00 and 0.05 nats
       on the support measure (data -0.07), as close to the data as TD3+BC's and BCQ's. Not

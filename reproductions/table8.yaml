@@ -149,10 +149,10 @@ findings:
       the best policy's, every policy split this way is within 0.4 nats of the data but PLAS
       at bound 3.0 (-2.25): TD3+BC alpha 1.0 and 4.0 at 0.02 and -0.18, SPOT lambda 0.1, 0.2
       and 0.5 at -0.51, -0.19 and 0.01, PLAS bound 1.0 at -0.34. On the second quarter they
-      spread: TD3+BC -1.57 and -2.28, SPOT -4.15, -2.85 and -2.13, PLAS -5.65 and -12.88. Likely, not checked: a policy
-      that acts as the file's later, better policy does is off the data's density on the
-      states where the data's policy was still poor, so on replay files this measure
-      mostly says how a policy acts on the early states.
+      spread: TD3+BC -1.57 and -2.28, SPOT -4.15, -2.85 and -2.13, PLAS -5.65 and -12.88.
+      Likely, not checked: a policy that acts as the file's later, better policy does is off
+      the data's density on the states where the data's policy was still poor, so on replay
+      files this measure mostly says how a policy acts on the early states.
     - >
       SPOT on hopper-medium: lambda 0.05 (its weakest constraint here) falls over. It scored
       1.1 to 2.9 at five of its ten evaluations (25k to 40k steps and at 50k; 44.2 at 45k),
